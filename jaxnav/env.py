@@ -1,0 +1,293 @@
+"""NavEnv: fly from start to goal through a cylinder forest on a sparse LiDAR (brax Env API).
+
+One policy step: map the action to a velocity command, run `policy_substeps` physics steps of
+Lee control + `mjx.step`, cast the LiDAR, then score the step. The stages read in that order
+in `NavEnv.step`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import mujoco
+from brax.envs.base import Env, State
+from mujoco import mjx
+
+from jaxnav.config import ConfigError, param, validate
+from jaxnav.sim import controller, forest, lidar, quadrotor
+from jaxnav.sim.math import quat_to_mat, yaw_of, yaw_quat
+
+PROPRIO_SIZE = 13
+
+
+@dataclasses.dataclass(frozen=True)
+class EnvConfig:
+    """Task, reward and cost settings (spec: 'Observation, action, reward, cost')."""
+
+    num_obstacles: int = param(300, lo=0, hi=4096, doc="active cylinders (a curriculum may change it as data)")
+    max_obstacles: int = param(300, lo=1, hi=4096, doc="cylinder slots: the static shape")
+    max_speed: float = param(4.0, lo=0.0, hi=20.0, lo_open=True, unit="m/s", doc="horizontal command bound v_max")
+    max_vertical_speed: float = param(1.0, lo=0.0, hi=10.0, lo_open=True, unit="m/s")
+    policy_substeps: int = param(4, lo=1, hi=100, doc="physics steps per policy step")
+    max_episode_seconds: float = param(30.0, lo=0.0, lo_open=True, unit="s")
+    goal_radius: float = param(0.5, lo=0.0, lo_open=True, unit="m")
+    height_band: tuple[float, float] = param((1.0, 2.0), lo=0.0, unit="m", doc="[z_min, z_max] of r_height")
+    ground_altitude: float = param(0.2, lo=0.0, unit="m", doc="below: ground collision")
+    max_altitude: float = param(3.0, lo=0.0, lo_open=True, unit="m", doc="above: abnormal")
+    max_tilt_deg: float = param(70.0, lo=1.0, hi=180.0, unit="deg", doc="above: abnormal")
+    # Reward r = w_vel r_vel + w_safety r_safety + l_h r_height + l_s r_smooth + r_event.
+    vel_weight: float = param(1.0, lo=0.0)
+    safety_weight: float = param(1.0, lo=0.0)
+    height_weight: float = param(1.0, lo=0.0, doc="lambda_h")
+    smooth_weight: float = param(1.0, lo=0.0, doc="lambda_s")
+    safety_eps: float = param(0.1, lo=0.0, lo_open=True, unit="m", doc="clip floor inside log")
+    success_reward: float = param(100.0, lo=0.0)
+    collision_penalty: float = param(50.0, lo=0.0)
+    abnormal_penalty: float = param(20.0, lo=0.0)
+    # Cost C = I_collision + w * clamp(d_safe - d_min, 0) / d_safe.
+    safe_distance: float = param(1.0, lo=0.0, lo_open=True, unit="m", doc="d_safe")
+    cost_margin_weight: float = param(0.5, lo=0.0, doc="w")
+    forest: forest.ForestConfig = dataclasses.field(default_factory=forest.ForestConfig)
+    lidar: lidar.LidarConfig = dataclasses.field(default_factory=lidar.LidarConfig)
+    quadrotor: quadrotor.QuadrotorConfig = dataclasses.field(default_factory=quadrotor.QuadrotorConfig)
+    controller: controller.ControllerConfig = dataclasses.field(default_factory=controller.ControllerConfig)
+
+    def __post_init__(self) -> None:
+        validate(self)
+        if self.num_obstacles > self.max_obstacles:
+            raise ConfigError(
+                f"EnvConfig.num_obstacles={self.num_obstacles} exceeds max_obstacles={self.max_obstacles}: "
+                "must be in [0, max_obstacles]"
+            )
+        lo, hi = self.height_band
+        if not lo < hi:
+            raise ConfigError(f"EnvConfig.height_band={self.height_band}: needs z_min < z_max")
+        default = forest.ForestConfig()
+        f = self.forest
+        if (f.num_obstacles, f.max_obstacles) not in (
+            (default.num_obstacles, default.max_obstacles),
+            (self.num_obstacles, self.max_obstacles),
+        ):
+            raise ConfigError(
+                "EnvConfig.forest.num_obstacles / max_obstacles are set by EnvConfig.num_obstacles / "
+                "max_obstacles: set those instead"
+            )
+        fc = dataclasses.replace(f, num_obstacles=self.num_obstacles, max_obstacles=self.max_obstacles)
+        object.__setattr__(self, "forest", fc)
+
+    @property
+    def dt(self) -> float:
+        """Policy period (s)."""
+        return self.policy_substeps * self.quadrotor.timestep
+
+    @property
+    def max_episode_steps(self) -> int:
+        return int(round(self.max_episode_seconds / self.dt))
+
+    @property
+    def observation_size(self) -> int:
+        return PROPRIO_SIZE + self.lidar.num_beams
+
+
+def split_obs(obs: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """[..., 157] -> (proprio [..., 13], lidar proximities [..., 1, 36, 4]).
+
+    Only the default 36 x 4 LiDAR layout is split here; other layouts use `split_obs_for`.
+    """
+    return split_obs_for(obs, 36, 4)
+
+
+def split_obs_for(obs: jax.Array, num_azimuth: int, num_elevation: int) -> tuple[jax.Array, jax.Array]:
+    """Split an observation for a LiDAR of `num_azimuth` x `num_elevation` beams."""
+    proprio = obs[..., :PROPRIO_SIZE]
+    scan = obs[..., PROPRIO_SIZE:].reshape(*obs.shape[:-1], 1, num_azimuth, num_elevation)
+    return proprio, scan
+
+
+class NavEnv(Env):
+    """Quadrotor forest navigation. `state.pipeline_state` is the `mjx.Data` of the drone.
+
+    Actions are normalised body velocity commands in [-1, 1]^3 (x, y scaled by `max_speed`,
+    z by `max_vertical_speed`), taken in the heading frame (body yaw, gravity-aligned) so a
+    tilted body does not turn a forward command into a climb or a dive.
+    """
+
+    def __init__(self, config: EnvConfig | None = None):
+        self.config = config or EnvConfig()
+        cfg = self.config
+        self._mj_model = quadrotor.make_model(cfg.quadrotor)
+        self._model = mjx.put_model(self._mj_model, impl="jax")
+        self._data0 = mjx.make_data(self._model, impl="jax")
+        self._ctrl = controller.make_params(cfg.quadrotor, cfg.controller)
+        self._hover = cfg.quadrotor.mass * quadrotor.GRAVITY / 4.0
+        self._cmd_scale = jnp.array([cfg.max_speed, cfg.max_speed, cfg.max_vertical_speed])
+
+    # -- brax Env interface -------------------------------------------------------------
+    @property
+    def observation_size(self) -> int:
+        return self.config.observation_size
+
+    @property
+    def action_size(self) -> int:
+        return 3
+
+    @property
+    def backend(self) -> str:
+        return "mjx"
+
+    @property
+    def dt(self) -> float:
+        return self.config.dt
+
+    @property
+    def mj_model(self) -> mujoco.MjModel:
+        return self._mj_model
+
+    def reset(self, rng: jax.Array, num_obstacles: jax.Array | int | None = None) -> State:
+        """A fresh forest, start, goal and heading; the drone hovers at the start."""
+        cfg = self.config
+        n = cfg.num_obstacles if num_obstacles is None else num_obstacles
+        k_forest, k_yaw, k_next = jax.random.split(rng, 3)
+        world = forest.sample(k_forest, cfg.forest, n)
+        yaw = jax.random.uniform(k_yaw, (), minval=-jnp.pi, maxval=jnp.pi)
+        hover = jnp.full((4,), self._hover)
+        data = self._data0.replace(
+            qpos=jnp.concatenate([world.start, yaw_quat(yaw)]),
+            qvel=jnp.zeros(6),
+            act=hover,
+            ctrl=hover,
+        )
+        distances = self._scan(world, data)
+        info = {
+            "forest": world,
+            "yaw_cmd": yaw,
+            "prev_vel": jnp.zeros(3),
+            "steps": jnp.zeros((), jnp.int32),
+            "truncation": jnp.zeros(()),
+            "cost": self._cost(distances, jnp.zeros(())),
+            "num_obstacles": jnp.asarray(n, jnp.int32),
+            "rng": k_next,
+        }
+        zero = jnp.zeros(())
+        metrics = {k: zero for k in METRIC_KEYS}
+        return State(data, self._observe(world, data, distances), zero, zero, metrics, info)
+
+    def step(self, state: State, action: jax.Array) -> State:
+        """Command, simulate `policy_substeps` physics steps, sense, score."""
+        cfg = self.config
+        info = state.info
+        world = info["forest"]
+        old = state.pipeline_state
+        vel_cmd = self._velocity_command(old, action)
+        data = self._simulate(old, vel_cmd, info["yaw_cmd"])
+        finite = jnp.all(jnp.isfinite(data.qpos)) & jnp.all(jnp.isfinite(data.qvel))
+        # A diverged state is replaced by the last finite one and ends the episode (abnormal).
+        data = data.replace(
+            qpos=jnp.where(finite, data.qpos, old.qpos),
+            qvel=jnp.where(finite, data.qvel, old.qvel),
+            act=jnp.where(finite, data.act, old.act),
+        )
+        distances = self._scan(world, data)
+        pos, quat, vel = data.qpos[:3], data.qpos[3:7], data.qvel[:3]
+
+        # Events, most severe first: a collision wins over an abnormal state over success.
+        half = cfg.forest.arena_half_size - cfg.quadrotor.collision_radius
+        collision = (
+            (forest.clearance_to_obstacles(world, pos) < cfg.quadrotor.collision_radius)
+            | (pos[2] < cfg.ground_altitude)
+            | (jnp.max(jnp.abs(pos[:2])) > half)
+        )
+        upright = quat_to_mat(quat)[2, 2]
+        abnormal = ~collision & (
+            (pos[2] > cfg.max_altitude) | (upright < jnp.cos(jnp.deg2rad(cfg.max_tilt_deg))) | ~finite
+        )
+        success = ~collision & ~abnormal & (jnp.linalg.norm(world.goal - pos) < cfg.goal_radius)
+        terminated = collision | abnormal | success
+        steps = info["steps"] + 1
+        timeout = ~terminated & (steps >= cfg.max_episode_steps)
+
+        terms = self._reward_terms(world, pos, vel, info["prev_vel"], distances)
+        terms["r_event"] = (
+            cfg.success_reward * success - cfg.collision_penalty * collision - cfg.abnormal_penalty * abnormal
+        ).astype(jnp.float32)
+        reward = (
+            cfg.vel_weight * terms["r_vel"]
+            + cfg.safety_weight * terms["r_safety"]
+            + cfg.height_weight * terms["r_height"]
+            + cfg.smooth_weight * terms["r_smooth"]
+            + terms["r_event"]
+        )
+        cost = self._cost(distances, collision.astype(jnp.float32))
+        flags = {"success": success, "collision": collision, "abnormal": abnormal, "timeout": timeout}
+        metrics = {**{k: v.astype(jnp.float32) for k, v in flags.items()}, **terms, "cost": cost}
+        info = {
+            **info,
+            "prev_vel": vel,
+            "steps": steps,
+            "truncation": timeout.astype(jnp.float32),
+            "cost": cost,
+        }
+        done = (terminated | timeout).astype(jnp.float32)
+        obs = self._observe(world, data, distances)
+        return state.replace(pipeline_state=data, obs=obs, reward=reward, done=done, metrics=metrics, info=info)
+
+    # -- stages ---------------------------------------------------------------------------
+    def _velocity_command(self, data: mjx.Data, action: jax.Array) -> jax.Array:
+        """Normalised heading-frame action [3] -> world velocity command (m/s) [3]."""
+        v = jnp.clip(action, -1.0, 1.0) * self._cmd_scale
+        yaw = yaw_of(data.qpos[3:7])
+        c, s = jnp.cos(yaw), jnp.sin(yaw)
+        return jnp.array([c * v[0] - s * v[1], s * v[0] + c * v[1], v[2]])
+
+    def _simulate(self, data: mjx.Data, vel_cmd: jax.Array, yaw_cmd: jax.Array) -> mjx.Data:
+        def substep(d: mjx.Data, _) -> tuple[mjx.Data, None]:
+            thrusts = controller.rotor_thrusts(d.qpos[3:7], d.qvel[:3], d.qvel[3:], vel_cmd, yaw_cmd, self._ctrl)
+            return mjx.step(self._model, d.replace(ctrl=thrusts)), None
+
+        return jax.lax.scan(substep, data, None, length=self.config.policy_substeps)[0]
+
+    def _scan(self, world: forest.Forest, data: mjx.Data) -> jax.Array:
+        return lidar.scan(world, data.qpos[:3], data.qpos[3:7], self.config.lidar)
+
+    def _observe(self, world: forest.Forest, data: mjx.Data, distances: jax.Array) -> jax.Array:
+        pos, quat = data.qpos[:3], data.qpos[3:7]
+        rot = quat_to_mat(quat)
+        to_goal = world.goal - pos
+        goal_dir = rot.T @ (to_goal / jnp.maximum(jnp.linalg.norm(to_goal), 1e-6))
+        proprio = jnp.concatenate([goal_dir, quat, rot.T @ data.qvel[:3], data.qvel[3:]])
+        return jnp.concatenate([proprio, lidar.proximity(distances, self.config.lidar).reshape(-1)])
+
+    def _reward_terms(self, world, pos, vel, prev_vel, distances) -> dict[str, jax.Array]:
+        cfg = self.config
+        to_goal = world.goal - pos
+        goal_dir = to_goal / jnp.maximum(jnp.linalg.norm(to_goal), 1e-6)
+        z_min, z_max = cfg.height_band
+        z = pos[2]
+        height = jnp.where(z > z_max, -((z - z_max) ** 2), jnp.where(z < z_min, -((z - z_min) ** 2), 0.0))
+        return {
+            "r_vel": jnp.clip(jnp.dot(vel, goal_dir), -cfg.max_speed, cfg.max_speed),
+            "r_safety": jnp.mean(jnp.log(jnp.clip(distances, cfg.safety_eps, cfg.lidar.range))),
+            "r_height": height,
+            "r_smooth": -jnp.sum((vel - prev_vel) ** 2),
+        }
+
+    def _cost(self, distances: jax.Array, collision: jax.Array) -> jax.Array:
+        cfg = self.config
+        margin = jnp.maximum(cfg.safe_distance - jnp.min(distances), 0.0) / cfg.safe_distance
+        return collision + cfg.cost_margin_weight * margin
+
+
+METRIC_KEYS = (
+    "success",
+    "collision",
+    "abnormal",
+    "timeout",
+    "r_vel",
+    "r_safety",
+    "r_height",
+    "r_smooth",
+    "r_event",
+    "cost",
+)

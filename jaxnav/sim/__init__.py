@@ -1,0 +1,1 @@
+"""Simulation: the forest, the LiDAR, the quadrotor model and its controller."""

@@ -1,0 +1,106 @@
+"""A sparse multi-beam LiDAR cast analytically against cylinders and the ground.
+
+MJX's `ray` has no cylinder primitive, so beams are intersected in closed form with each
+cylinder's side and top cap and with the plane z = 0. Only the `cull_k` obstacles nearest the
+sensor are tested, so the cost stays flat when the number of obstacle slots grows.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxnav.config import param, validate
+from jaxnav.sim.forest import Forest
+from jaxnav.sim.math import quat_to_mat
+
+
+@dataclasses.dataclass(frozen=True)
+class LidarConfig:
+    """Beam layout and range. Azimuth bins start at the body's +x axis, counter-clockwise."""
+
+    num_azimuth: int = param(36, lo=1, hi=1024)
+    elevations_deg: tuple[float, ...] = param((-10.0, 0.0, 10.0, 20.0), lo=-90.0, hi=90.0, unit="deg")
+    range: float = param(4.0, lo=0.0, lo_open=True, unit="m")
+    # Obstacles tested per scan: the nearest `cull_k` by horizontal gap; 0 tests all slots.
+    cull_k: int = param(32, lo=0, hi=4096)
+
+    def __post_init__(self) -> None:
+        validate(self)
+
+    @property
+    def num_elevation(self) -> int:
+        return len(self.elevations_deg)
+
+    @property
+    def num_beams(self) -> int:
+        return self.num_azimuth * self.num_elevation
+
+
+def beam_directions(cfg: LidarConfig) -> jax.Array:
+    """Unit beam directions in the body frame, [num_azimuth, num_elevation, 3]."""
+    az = np.arange(cfg.num_azimuth) * (2.0 * np.pi / cfg.num_azimuth)
+    el = np.deg2rad(np.asarray(cfg.elevations_deg))
+    az, el = np.meshgrid(az, el, indexing="ij")
+    dirs = np.stack([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)], axis=-1)
+    return jnp.asarray(dirs, jnp.float32)
+
+
+def _cylinder_hits(origin: jax.Array, dirs: jax.Array, xy, radius, height, valid) -> jax.Array:
+    """Nearest hit distance per beam against K cylinders; dirs [M, 3] -> [M] (inf for no hit)."""
+    p = origin[:2] - xy  # [K, 2]: sensor relative to each axis
+    u = dirs[:, None, :]  # [M, 1, 3]
+    a = u[..., 0] ** 2 + u[..., 1] ** 2  # [M, 1]
+    b = u[..., 0] * p[:, 0] + u[..., 1] * p[:, 1]  # [M, K]
+    c = jnp.sum(p**2, axis=-1) - radius**2  # [K]
+    disc = b**2 - a * c
+    # Entry root written as c / (-b + sqrt(disc)): no cancellation for grazing beams.
+    t_side = c / jnp.maximum(-b + jnp.sqrt(jnp.maximum(disc, 0.0)), 1e-12)
+    z_side = origin[2] + t_side * u[..., 2]
+    side = (c > 0) & (b < 0) & (disc >= 0) & (z_side >= 0.0) & (z_side <= height)
+    # Top cap, seen from above only (a sensor below the top and outside the side sees the side).
+    uz = u[..., 2]
+    t_cap = (height - origin[2]) / jnp.where(uz < 0, uz, -1.0)
+    q = p + t_cap[..., None] * u[..., :2]
+    cap = (uz < 0) & (origin[2] >= height) & (jnp.sum(q**2, axis=-1) <= radius**2)
+    # A sensor inside a cylinder sees it at distance 0 (that is a collision anyway).
+    inside = (c <= 0) & (origin[2] <= height) & (origin[2] >= 0.0)
+    t = jnp.where(side, t_side, jnp.inf)
+    t = jnp.where(cap, jnp.minimum(t, t_cap), t)
+    t = jnp.where(inside, 0.0, t)
+    return jnp.min(jnp.where(valid, t, jnp.inf), axis=-1)
+
+
+def nearest_slots(forest: Forest, pos: jax.Array, k: int) -> jax.Array:
+    """Indices [k] of the active cylinders with the smallest horizontal gap to `pos`."""
+    gap = jnp.linalg.norm(forest.xy - pos[:2], axis=-1) - forest.radius
+    gap = jnp.where(forest.active, gap, jnp.inf)
+    return jax.lax.top_k(-gap, k)[1]
+
+
+def scan(forest: Forest, pos: jax.Array, quat: jax.Array, cfg: LidarConfig) -> jax.Array:
+    """Beam distances (m) [num_azimuth, num_elevation], clipped to cfg.range.
+
+    pos: sensor position in the world [3]; quat: world-from-body (w, x, y, z).
+    """
+    dirs = beam_directions(cfg).reshape(-1, 3) @ quat_to_mat(quat).T  # world frame [M, 3]
+    n_slots = forest.xy.shape[0]
+    if 0 < cfg.cull_k < n_slots:
+        idx = nearest_slots(forest, pos, cfg.cull_k)
+        xy, radius, height, active = forest.xy[idx], forest.radius[idx], forest.height[idx], forest.active[idx]
+    else:
+        xy, radius, height, active = forest.xy, forest.radius, forest.height, forest.active
+    # Obstacles whose horizontal gap exceeds the range cannot be hit; masking them is free.
+    reach = jnp.linalg.norm(xy - pos[:2], axis=-1) - radius <= cfg.range
+    t = _cylinder_hits(pos, dirs, xy, radius, height, active & reach)
+    t_ground = jnp.where(dirs[:, 2] < 0, -pos[2] / jnp.where(dirs[:, 2] < 0, dirs[:, 2], -1.0), jnp.inf)
+    t = jnp.minimum(t, jnp.where(pos[2] >= 0, t_ground, 0.0))
+    return jnp.clip(t, 0.0, cfg.range).reshape(cfg.num_azimuth, cfg.num_elevation)
+
+
+def proximity(distances: jax.Array, cfg: LidarConfig) -> jax.Array:
+    """Normalised proximity (R - d) / R in [0, 1]: 1 at contact, 0 at or beyond range."""
+    return (cfg.range - distances) / cfg.range

@@ -101,7 +101,7 @@ def _coerce(tp: Any, value: Any, name: str) -> Any:
             return tuple(_coerce(args[0], v, name) for v in value)
         if len(args) != len(value):
             raise ConfigError(f"{name}={value!r} must have {len(args)} entries")
-        return tuple(_coerce(a, v, name) for a, v in zip(args, value))
+        return tuple(_coerce(a, v, name) for a, v in zip(args, value, strict=True))
     if origin in (typing.Union, types.UnionType):
         return value
     if tp is float and isinstance(value, int) and not isinstance(value, bool):

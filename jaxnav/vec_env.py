@@ -45,7 +45,5 @@ class VecNavEnv(Wrapper):
             pick, (fresh.pipeline_state, fresh.obs, fresh_info), (state.pipeline_state, state.obs, info)
         )
         # truncation and cost describe the step just taken, not the fresh episode.
-        info.update(
-            rng=keys[:, 1], truncation=state.info["truncation"], cost=state.info["cost"], final_obs=state.obs
-        )
+        info.update(rng=keys[:, 1], truncation=state.info["truncation"], cost=state.info["cost"], final_obs=state.obs)
         return state.replace(pipeline_state=pipeline_state, obs=obs, info=info)

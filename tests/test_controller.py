@@ -5,11 +5,10 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 import pytest
+from helpers import place, world
 
 from jaxnav.env import EnvConfig, NavEnv
 from jaxnav.sim import controller, quadrotor
-
-from helpers import place, world
 
 
 @pytest.fixture(scope="module")

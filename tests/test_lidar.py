@@ -56,7 +56,7 @@ def test_lidar_matches_mj_ray(seed):
     quat = random_quats(rng, 24).astype(np.float32)
     quat[:12] = [1, 0, 0, 0]  # level poses too, the common case in flight
     ours = np.asarray(jax.jit(jax.vmap(lambda p, q: lidar.scan(f, p, q, cfg)))(pos, quat))
-    ref = np.stack([mj_scan(m, d, p, q, cfg) for p, q in zip(pos, quat)])
+    ref = np.stack([mj_scan(m, d, p, q, cfg) for p, q in zip(pos, quat, strict=True)])
     assert np.mean(ref < cfg.range) > 0.1, "too few hits for a meaningful comparison"
     np.testing.assert_array_less(np.abs(ours - ref), 1e-3)
 

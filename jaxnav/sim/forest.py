@@ -115,8 +115,10 @@ def sample(key: jax.Array, cfg: ForestConfig, num_obstacles: jax.Array | int | N
     half = cfg.arena_half_size
     cands = jax.random.uniform(k_xy, (_CANDIDATES, n_max, 2), minval=-half, maxval=half)
     need = radius + cfg.clearance
+
     def gap(p: jax.Array, c: jax.Array) -> jax.Array:
         return jnp.linalg.norm(c - p[:2], axis=-1)
+
     ok = (gap(start, cands) >= need) & (gap(goal, cands) >= need)  # [C, N]
     first = jnp.argmax(ok, axis=0)
     xy = jnp.take_along_axis(cands, first[None, :, None], axis=0)[0]
@@ -165,7 +167,7 @@ def to_mjcf(forest: Forest, drone_xml: str = "", name: str = "forest") -> str:
     return "\n".join(
         [
             f'<mujoco model="{name}">',
-            "  <visual><global offwidth=\"1280\" offheight=\"720\"/></visual>",
+            '  <visual><global offwidth="1280" offheight="720"/></visual>',
             "  <asset>",
             '    <texture name="grid" type="2d" builtin="checker" width="512" height="512" '
             'rgb1="0.35 0.45 0.3" rgb2="0.3 0.4 0.25"/>',

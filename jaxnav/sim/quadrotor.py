@@ -76,13 +76,14 @@ def body_xml(cfg: QuadrotorConfig, pos: tuple[float, float, float] = (0.0, 0.0, 
             'contype="0" conaffinity="0" mass="0"/>'
         )
     arm = cfg.arm_length
+    shell = 'rgba="0.3 0.3 0.35 1" contype="0" conaffinity="0" mass="0"'
     return f"""
     <body name="drone" pos="{pos[0]} {pos[1]} {pos[2]}">
       <freejoint name="root"/>
       <inertial pos="0 0 0" mass="{cfg.mass}" diaginertia="{ix} {iy} {iz}"/>
-      <geom type="box" size="0.05 0.05 0.02" rgba="0.3 0.3 0.35 1" contype="0" conaffinity="0" mass="0"/>
-      <geom type="capsule" fromto="{-arm} 0 0 {arm} 0 0" size="0.01" rgba="0.3 0.3 0.35 1" contype="0" conaffinity="0" mass="0"/>
-      <geom type="capsule" fromto="0 {-arm} 0 0 {arm} 0" size="0.01" rgba="0.3 0.3 0.35 1" contype="0" conaffinity="0" mass="0"/>
+      <geom type="box" size="0.05 0.05 0.02" {shell}/>
+      <geom type="capsule" fromto="{-arm} 0 0 {arm} 0 0" size="0.01" {shell}/>
+      <geom type="capsule" fromto="0 {-arm} 0 0 {arm} 0" size="0.01" {shell}/>
       <site name="imu" pos="0 0 0" size="0.01"/>
       {"".join(sites)}
       {"".join(props)}

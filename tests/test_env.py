@@ -1,0 +1,200 @@
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from helpers import place, world
+
+from jaxnav.config import ConfigError, from_dict
+from jaxnav.env import METRIC_KEYS, EnvConfig, NavEnv, split_obs
+from jaxnav.sim import lidar
+from jaxnav.vec_env import VecNavEnv
+
+HOLD_2MS = jnp.array([0.5, 0.0, 0.0])  # 0.5 * v_max = 2 m/s along the heading (+x)
+
+
+@pytest.fixture(scope="module")
+def env():
+    return NavEnv(EnvConfig(num_obstacles=8, max_obstacles=8))
+
+
+@pytest.fixture(scope="module")
+def reset(env):
+    return jax.jit(env.reset)
+
+
+@pytest.fixture(scope="module")
+def step(env):
+    return jax.jit(env.step)
+
+
+@pytest.fixture(scope="module")
+def base(reset):
+    return reset(jax.random.key(0))
+
+
+def test_reset_and_step_jit_and_vmap(env):
+    keys = jax.random.split(jax.random.key(1), 4)
+    s = jax.jit(jax.vmap(env.reset))(keys)
+    s = jax.jit(jax.vmap(env.step))(s, jnp.zeros((4, 3)))
+    assert s.obs.shape == (4, 157) and s.reward.shape == (4,) and s.done.shape == (4,)
+    assert set(METRIC_KEYS) <= set(s.metrics)
+    assert env.observation_size == 157 and env.action_size == 3
+    assert env.dt == pytest.approx(0.02)
+
+
+def test_observation_layout_and_ranges(env, reset, step):
+    s = reset(jax.random.key(2))
+    for _ in range(5):
+        s = step(s, jnp.array([1.0, -0.5, 0.2]))
+    obs = np.asarray(s.obs)
+    assert obs.shape == (157,) and obs.dtype == np.float32
+    proprio, scan = split_obs(s.obs)
+    assert proprio.shape == (13,) and scan.shape == (1, 36, 4)
+    np.testing.assert_allclose(np.linalg.norm(obs[0:3]), 1.0, atol=1e-5)  # goal direction
+    np.testing.assert_allclose(np.linalg.norm(obs[3:7]), 1.0, atol=1e-5)  # quaternion
+    assert np.all(obs[13:] >= 0.0) and np.all(obs[13:] <= 1.0)
+    d = s.pipeline_state
+    dist = lidar.scan(s.info["forest"], d.qpos[:3], d.qpos[3:7], env.config.lidar)
+    np.testing.assert_allclose(scan[0], lidar.proximity(dist, env.config.lidar), atol=1e-6)
+
+
+def test_goal_direction_is_in_body_frame(reset, step):
+    yaw = np.pi / 2  # body x points along world +y; the goal lies along world +x
+    w = world(goal=(10.0, 0.0, 1.5))
+    s = place(reset(jax.random.key(0)), w, quat=(np.cos(yaw / 2), 0, 0, np.sin(yaw / 2)))
+    s = s.replace(info={**s.info, "yaw_cmd": jnp.asarray(yaw, jnp.float32)})
+    s = step(s, jnp.zeros(3))
+    np.testing.assert_allclose(s.obs[0:3], [0.0, -1.0, 0.0], atol=1e-3)
+
+
+def test_velocity_reward_and_smoothness(base, step):
+    s = step(place(base, world(goal=(30.0, 0.0, 1.5)), vel=(2.0, 0.0, 0.0)), HOLD_2MS)
+    assert float(s.metrics["r_vel"]) == pytest.approx(2.0, abs=0.02)
+    assert float(s.metrics["r_smooth"]) == pytest.approx(0.0, abs=1e-3)
+    # Flying away from the goal is penalised, clipped at v_max.
+    s = step(place(base, world(goal=(-30.0, 0.0, 1.5)), vel=(2.0, 0.0, 0.0)), HOLD_2MS)
+    assert float(s.metrics["r_vel"]) == pytest.approx(-2.0, abs=0.02)
+
+
+def test_smoothness_penalises_velocity_change(base, step):
+    s = place(base, world(goal=(30.0, 0.0, 1.5)), vel=(2.0, 0.0, 0.0))
+    s = s.replace(info={**s.info, "prev_vel": jnp.array([1.0, 0.0, 0.0])})
+    s = step(s, HOLD_2MS)
+    assert float(s.metrics["r_smooth"]) == pytest.approx(-1.0, abs=0.05)
+
+
+def test_obstacle_at_known_distance_sets_safety_reward_and_cost(env, base, step):
+    # Cylinder surface 0.6 m ahead of the sensor along +x; nothing else within range.
+    w = world(xy=[(1.1, 0.0)], radius=[0.5], height=[3.0])
+    s = step(place(base, w), jnp.zeros(3))
+    d = s.pipeline_state
+    dist = np.asarray(lidar.scan(w, d.qpos[:3], d.qpos[3:7], env.config.lidar))
+    assert dist[0, 1] == pytest.approx(0.6, abs=2e-3)
+    expected_safety = np.mean(np.log(np.clip(dist, 0.1, 4.0)))
+    assert float(s.metrics["r_safety"]) == pytest.approx(expected_safety, abs=1e-5)
+    assert float(s.metrics["r_safety"]) < np.log(4.0) - 0.01
+    assert float(s.info["cost"]) == pytest.approx(0.5 * (1.0 - dist.min()), abs=1e-5)
+    assert float(s.metrics["collision"]) == 0.0 and float(s.done) == 0.0
+
+
+def test_open_space_has_no_cost_and_max_safety(base, step):
+    s = step(place(base, world()), jnp.zeros(3))
+    assert float(s.info["cost"]) == 0.0
+    assert float(s.metrics["r_safety"]) == pytest.approx(np.log(4.0), abs=1e-5)
+    assert float(s.metrics["r_height"]) == 0.0
+
+
+@pytest.mark.parametrize("z, expected", [(2.5, -0.25), (0.7, -0.09), (1.5, 0.0)])
+def test_height_band_penalty(base, step, z, expected):
+    s = step(place(base, world(), pos=(0.0, 0.0, z)), jnp.zeros(3))
+    assert float(s.metrics["r_height"]) == pytest.approx(expected, abs=0.01)
+
+
+def test_crash_into_obstacle(base, step):
+    w = world(xy=[(0.3, 0.0)], radius=[0.3], height=[3.0])
+    s = step(place(base, w, pos=(0.0, 0.0, 1.5)), jnp.zeros(3))
+    assert float(s.metrics["collision"]) == 1.0 and float(s.done) == 1.0
+    assert float(s.metrics["r_event"]) == -50.0
+    assert float(s.info["cost"]) >= 1.0
+    assert float(s.metrics["success"]) == 0.0 and float(s.info["truncation"]) == 0.0
+
+
+@pytest.mark.parametrize("pos", [(0.0, 0.0, 0.1), (19.9, 0.0, 1.5), (0.0, -19.95, 1.5)])
+def test_ground_and_boundary_are_collisions(base, step, pos):
+    s = step(place(base, world(), pos=pos), jnp.zeros(3))
+    assert float(s.metrics["collision"]) == 1.0 and float(s.done) == 1.0
+
+
+@pytest.mark.parametrize(
+    "pos, quat",
+    [((0.0, 0.0, 3.2), (1.0, 0, 0, 0)), ((0.0, 0.0, 1.5), (np.cos(0.7), np.sin(0.7), 0, 0))],  # 80 deg roll
+)
+def test_abnormal_states(base, step, pos, quat):
+    s = step(place(base, world(), pos=pos, quat=quat), jnp.zeros(3))
+    assert float(s.metrics["abnormal"]) == 1.0 and float(s.done) == 1.0
+    assert float(s.metrics["r_event"]) == -20.0 and float(s.metrics["collision"]) == 0.0
+
+
+def test_non_finite_state_is_abnormal_and_observation_stays_finite(base, step):
+    s = step(place(base, world()), jnp.array([jnp.nan, 0.0, 0.0]))  # e.g. a diverged policy
+    assert float(s.metrics["abnormal"]) == 1.0 and float(s.done) == 1.0
+    assert np.all(np.isfinite(s.obs)) and np.isfinite(float(s.reward))
+
+
+def test_success_at_goal(base, step):
+    w = world(goal=(0.3, 0.0, 1.5))
+    s = step(place(base, w), jnp.zeros(3))
+    assert float(s.metrics["success"]) == 1.0 and float(s.done) == 1.0
+    assert float(s.metrics["r_event"]) == 100.0
+
+
+def test_timeout_truncates(reset):
+    env = NavEnv(EnvConfig(num_obstacles=0, max_obstacles=8, max_episode_seconds=0.1))
+    s = place(env.reset(jax.random.key(0)), world())
+    step = jax.jit(env.step)
+    for _i in range(env.config.max_episode_steps):
+        assert float(s.done) == 0.0
+        s = step(s, jnp.zeros(3))
+    assert env.config.max_episode_steps == 5
+    assert float(s.metrics["timeout"]) == 1.0 and float(s.info["truncation"]) == 1.0 and float(s.done) == 1.0
+    assert float(s.metrics["r_event"]) == 0.0
+
+
+def test_two_reset_keys_give_different_worlds(reset):
+    a, b = reset(jax.random.key(10)), reset(jax.random.key(11))
+    assert not np.allclose(a.info["forest"].xy, b.info["forest"].xy)
+    assert not np.allclose(a.info["forest"].goal, b.info["forest"].goal)
+
+
+def test_vec_env_auto_resets_into_a_fresh_world():
+    env = VecNavEnv(NavEnv(EnvConfig(num_obstacles=300, max_episode_seconds=0.1)), 3)
+    s = jax.jit(env.reset)(jax.random.key(0), 200)
+    first = s.info["forest"].xy
+    step = jax.jit(env.step)
+    for _ in range(5):
+        pre_obs = s.obs
+        s = step(s, jnp.zeros((3, 3)))
+    np.testing.assert_array_equal(s.done, 1.0)
+    np.testing.assert_array_equal(s.info["truncation"], 1.0)
+    np.testing.assert_array_equal(s.info["steps"], 0)
+    np.testing.assert_array_equal(s.info["forest"].active.sum(-1), 200)  # density kept
+    assert not np.allclose(s.info["forest"].xy, first)
+    assert not np.allclose(s.info["final_obs"], s.obs)
+    assert np.abs(np.asarray(s.info["final_obs"]) - np.asarray(pre_obs)).max() < 0.5
+    # Two envs never share a world: each reset uses its own key.
+    assert not np.allclose(s.info["forest"].xy[0], s.info["forest"].xy[1])
+
+
+def test_config_errors_name_the_field():
+    with pytest.raises(ConfigError, match="max_speed"):
+        EnvConfig(max_speed=-1.0)
+    with pytest.raises(ConfigError, match="max_speeed"):
+        from_dict(EnvConfig, {"max_speeed": 3.0})
+    with pytest.raises(ConfigError, match="lidar.rnage"):
+        from_dict(EnvConfig, {"lidar": {"rnage": 3.0}})
+    with pytest.raises(ConfigError, match="num_obstacles"):
+        EnvConfig(num_obstacles=400, max_obstacles=300)
+    with pytest.raises(ConfigError, match=r"policy_substeps.*\[1, 100\]"):
+        EnvConfig(policy_substeps=0)
+    cfg = from_dict(EnvConfig, {"max_speed": 6, "lidar": {"range": 5.0}})
+    assert cfg.max_speed == 6.0 and isinstance(cfg.max_speed, float) and cfg.lidar.range == 5.0

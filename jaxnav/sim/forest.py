@@ -77,14 +77,18 @@ class Forest:
         return jnp.sum(self.active)
 
 
-_CANDIDATES = 16  # draws per start/goal/obstacle before the deterministic fallback
+# Draws before the deterministic fallback. Obstacles get 2 (auto-reset samples a forest on
+# every step for every env, so this is hot): with ~1% of the arena inside a clearance disc,
+# about 1 obstacle in 10^4 falls back to the radial push-out. Goals are cheap: 16 draws.
+_OBSTACLE_DRAWS = 2
+_GOAL_DRAWS = 16
 
 
 def _sample_start_goal(key: jax.Array, cfg: ForestConfig) -> tuple[jax.Array, jax.Array]:
     inner = cfg.arena_half_size - cfg.spawn_margin
     k_start, k_goal = jax.random.split(key)
     start = jax.random.uniform(k_start, (2,), minval=-inner, maxval=inner)
-    cands = jax.random.uniform(k_goal, (_CANDIDATES, 2), minval=-inner, maxval=inner)
+    cands = jax.random.uniform(k_goal, (_GOAL_DRAWS, 2), minval=-inner, maxval=inner)
     ok = jnp.linalg.norm(cands - start, axis=-1) >= cfg.min_start_goal_distance
     # The farthest spawn corner is at least sqrt(2) * inner away, so it always satisfies a
     # reachable min distance: a safe fallback when no candidate did (probability ~ 1e-6).
@@ -99,7 +103,7 @@ def sample(key: jax.Array, cfg: ForestConfig, num_obstacles: jax.Array | int | N
 
     Centres are uniform over the arena, diameters uniform in `diameter_range`, heights from a
     uniformly chosen band. A centre closer than radius + clearance to the start or the goal is
-    redrawn (first valid of 16 draws), then pushed radially out if all 16 failed.
+    redrawn once, then pushed radially out if the second draw failed too.
     """
     n_max = cfg.max_obstacles
     n = cfg.num_obstacles if num_obstacles is None else num_obstacles
@@ -113,7 +117,7 @@ def sample(key: jax.Array, cfg: ForestConfig, num_obstacles: jax.Array | int | N
     height = band[:, 0] + jax.random.uniform(k_h, (n_max,)) * (band[:, 1] - band[:, 0])
 
     half = cfg.arena_half_size
-    cands = jax.random.uniform(k_xy, (_CANDIDATES, n_max, 2), minval=-half, maxval=half)
+    cands = jax.random.uniform(k_xy, (_OBSTACLE_DRAWS, n_max, 2), minval=-half, maxval=half)
     need = radius + cfg.clearance
 
     def gap(p: jax.Array, c: jax.Array) -> jax.Array:

@@ -1,0 +1,96 @@
+"""Env steps per second of the batched NavEnv with random actions, beside a physics-only loop.
+
+    python benchmarks/env_throughput.py --num-envs 1024                      # CPU
+    python benchmarks/env_throughput.py --num-envs 4096 16384 65536 --slots 300 1000   # GPU
+
+Each variant runs `--steps` env steps in one jitted `lax.scan`; compile time is printed
+separately and steps/s is the median of `--reps` timed repetitions after a warm-up.
+Variants: `env` (VecNavEnv.step: physics + LiDAR + reward + auto-reset), `env-no-reset`
+(vmapped NavEnv.step), `brute-lidar` (env with every obstacle slot tested), `physics`
+(controller + mjx.step substeps only, the floor for this physics).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import datetime
+
+import jax
+import jax.numpy as jnp
+
+from benchmarks.common import compile_and_time, device_name, median, print_table, versions, write_json
+from jaxnav.env import EnvConfig, NavEnv
+from jaxnav.vec_env import VecNavEnv
+
+
+def rollout_fn(step, steps: int):
+    def run(state, key):
+        def body(carry, k):
+            s, acc = carry
+            a = jax.random.uniform(k, (s.obs.shape[0], 3), minval=-1.0, maxval=1.0)
+            s = step(s, a)
+            return (s, acc + jnp.sum(s.reward) + jnp.sum(s.done)), None
+
+        (state, acc), _ = jax.lax.scan(body, (state, jnp.zeros(())), jax.random.split(key, steps))
+        return acc
+
+    return run
+
+
+def physics_fn(env: NavEnv, steps: int):
+    def run(state, key):
+        def body(d, k):
+            a = jax.random.uniform(k, (d.qpos.shape[0], 3), minval=-1.0, maxval=1.0)
+            cmd = jax.vmap(env._velocity_command)(d, a)
+            return jax.vmap(env._simulate)(d, cmd, jnp.zeros(d.qpos.shape[0])), None
+
+        d, _ = jax.lax.scan(body, state.pipeline_state, jax.random.split(key, steps))
+        return jnp.sum(d.qpos)
+
+    return run
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--num-envs", type=int, nargs="+", default=[1024])
+    p.add_argument("--obstacles", type=int, default=300, help="active obstacles")
+    p.add_argument("--slots", type=int, nargs="+", default=[300], help="obstacle slots (N_max)")
+    p.add_argument("--steps", type=int, default=100, help="env steps per timed call")
+    p.add_argument("--reps", type=int, default=3)
+    p.add_argument("--variants", nargs="+", default=["env", "env-no-reset", "brute-lidar", "physics"])
+    p.add_argument("--json", default=None)
+    args = p.parse_args()
+
+    print(f"device {device_name()}  versions {versions()}")
+    rows = []
+    for slots in args.slots:
+        for n in args.num_envs:
+            base = EnvConfig(num_obstacles=args.obstacles, max_obstacles=slots)
+            for variant in args.variants:
+                cfg = base
+                if variant == "brute-lidar":
+                    cfg = dataclasses.replace(base, lidar=dataclasses.replace(base.lidar, cull_k=0))
+                env = NavEnv(cfg)
+                vec = VecNavEnv(env, n)
+                state = jax.jit(vec.reset)(jax.random.key(0))
+                if variant == "physics":
+                    fn = physics_fn(env, args.steps)
+                elif variant == "env-no-reset":
+                    fn = rollout_fn(jax.vmap(env.step), args.steps)
+                else:
+                    fn = rollout_fn(vec.step, args.steps)
+                compile_s, times = compile_and_time(fn, (state, jax.random.key(1)), args.reps)
+                sps = n * args.steps / median(times)
+                row = dict(variant=variant, slots=slots, num_envs=n, substeps=cfg.policy_substeps,
+                           compile_s=compile_s, steps_per_s=sps, times_s=times)
+                rows.append(row)
+                print_table([row], ["variant", "slots", "num_envs", "substeps", "compile_s", "steps_per_s"])
+    print()
+    print_table(rows, ["variant", "slots", "num_envs", "substeps", "compile_s", "steps_per_s"])
+    write_json(args.json, dict(date=datetime.date.today().isoformat(), device=device_name(), versions=versions(),
+                               args=vars(args), rows=rows))
+
+
+if __name__ == "__main__":
+    main()

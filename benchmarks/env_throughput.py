@@ -82,14 +82,29 @@ def main() -> None:
                     fn = rollout_fn(vec.step, args.steps)
                 compile_s, times = compile_and_time(fn, (state, jax.random.key(1)), args.reps)
                 sps = n * args.steps / median(times)
-                row = dict(variant=variant, slots=slots, num_envs=n, substeps=cfg.policy_substeps,
-                           compile_s=compile_s, steps_per_s=sps, times_s=times)
+                row = dict(
+                    variant=variant,
+                    slots=slots,
+                    num_envs=n,
+                    substeps=cfg.policy_substeps,
+                    compile_s=compile_s,
+                    steps_per_s=sps,
+                    times_s=times,
+                )
                 rows.append(row)
                 print_table([row], ["variant", "slots", "num_envs", "substeps", "compile_s", "steps_per_s"])
     print()
     print_table(rows, ["variant", "slots", "num_envs", "substeps", "compile_s", "steps_per_s"])
-    write_json(args.json, dict(date=datetime.date.today().isoformat(), device=device_name(), versions=versions(),
-                               args=vars(args), rows=rows))
+    write_json(
+        args.json,
+        dict(
+            date=datetime.date.today().isoformat(),
+            device=device_name(),
+            versions=versions(),
+            args=vars(args),
+            rows=rows,
+        ),
+    )
 
 
 if __name__ == "__main__":

@@ -1,173 +1,52 @@
-"""Typed, frozen, validated configs: dataclass fields carry their unit and allowed range.
+"""The run config: environment, network, PPO and curriculum settings composed in one file.
 
-Every config in jaxnav is a frozen dataclass whose fields are declared with `param(...)`.
-`validate` runs in `__post_init__`, so a config with an out-of-range value can never exist;
-`from_dict` builds nested configs from YAML-like dicts and rejects unknown keys by name.
+`load(path, overrides)` reads a YAML file (`configs/*.yaml`) and `key=value` overrides such as
+`ppo.num_envs=1024 env.max_speed=6`; unknown keys and out-of-range values raise ConfigError
+naming the field.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import math
-import types
-import typing
 from pathlib import Path
-from typing import Any, TypeVar
 
-import yaml
+from jaxnav import configlib  # noqa: F401  (re-exported for the CLI)
+from jaxnav.agents.networks import NetworkConfig
+from jaxnav.agents.safe_ppo import PPOConfig
+from jaxnav.configlib import ConfigError, param, validate
+from jaxnav.env import EnvConfig
 
-T = TypeVar("T")
-
-
-class ConfigError(ValueError):
-    """A config field is unknown, has the wrong type, or lies outside its allowed range."""
-
-
-def param(
-    default: Any,
-    *,
-    lo: float | None = None,
-    hi: float | None = None,
-    choices: tuple | None = None,
-    unit: str = "",
-    doc: str = "",
-    lo_open: bool = False,
-) -> Any:
-    """A dataclass field with its unit and allowed range (`lo <= x <= hi`, `lo < x` if lo_open)."""
-    meta = dict(lo=lo, hi=hi, choices=choices, unit=unit, doc=doc, lo_open=lo_open)
-    if isinstance(default, (list, dict)):
-        raise TypeError("use tuples for sequence defaults: configs are frozen")
-    return dataclasses.field(default=default, metadata=meta)
+__all__ = ["ConfigError", "TrainConfig", "load", "to_dict", "from_dict"]
 
 
-def _range_text(meta: dict) -> str:
-    if meta.get("choices") is not None:
-        return f"one of {list(meta['choices'])}"
-    lo, hi = meta.get("lo"), meta.get("hi")
-    left = "(" if meta.get("lo_open") else "["
-    return f"{left}{'-inf' if lo is None else lo}, {'inf' if hi is None else hi}]"
+@dataclasses.dataclass(frozen=True)
+class TrainConfig:
+    """One training run."""
+
+    total_env_steps: int = param(200_000_000, lo=1, doc="env steps over the whole run")
+    seed: int = param(0, lo=0)
+    chunk_iterations: int = param(20, lo=1, doc="iterations per compiled chunk between logs/checkpoints")
+    keep_checkpoints: int = param(3, lo=1)
+    env: EnvConfig = dataclasses.field(default_factory=EnvConfig)
+    network: NetworkConfig = dataclasses.field(default_factory=NetworkConfig)
+    ppo: PPOConfig = dataclasses.field(default_factory=PPOConfig)
+
+    def __post_init__(self) -> None:
+        validate(self)
+
+    @property
+    def num_iterations(self) -> int:
+        """Whole iterations that fit in total_env_steps (at least one)."""
+        return max(1, self.total_env_steps // self.ppo.batch_size)
 
 
-def _check_scalar(name: str, value: Any, meta: dict) -> None:
-    if meta.get("choices") is not None:
-        if value not in meta["choices"]:
-            raise ConfigError(f"{name}={value!r} is not allowed: must be {_range_text(meta)}")
-        return
-    lo, hi = meta.get("lo"), meta.get("hi")
-    if lo is None and hi is None:
-        return
-    values = value if isinstance(value, tuple) else (value,)
-    for v in values:
-        if isinstance(v, tuple):  # e.g. height bands: check every number
-            _check_scalar(name, v, meta)
-            continue
-        bad = not isinstance(v, (int, float)) or isinstance(v, bool) or not math.isfinite(v)
-        bad = bad or (lo is not None and (v <= lo if meta.get("lo_open") else v < lo))
-        bad = bad or (hi is not None and v > hi)
-        if bad:
-            raise ConfigError(f"{name}={value!r} is out of range: must be in {_range_text(meta)}")
+def load(path: str | Path | None = None, overrides: list[str] = ()) -> TrainConfig:
+    return configlib.load(TrainConfig, path, overrides)
 
 
-def validate(cfg: Any) -> None:
-    """Check every field of a config dataclass against its declared range; raise ConfigError."""
-    hints = typing.get_type_hints(type(cfg))
-    for f in dataclasses.fields(cfg):
-        value = getattr(cfg, f.name)
-        name = f"{type(cfg).__name__}.{f.name}"
-        expected = hints.get(f.name)
-        if expected is float and isinstance(value, int) and not isinstance(value, bool):
-            object.__setattr__(cfg, f.name, float(value))
-            value = float(value)
-        if expected in (int, float, bool, str) and not isinstance(value, expected):
-            raise ConfigError(f"{name}={value!r} has type {type(value).__name__}: expected {expected.__name__}")
-        if expected is int and isinstance(value, bool):
-            raise ConfigError(f"{name}={value!r}: expected an int, not a bool")
-        _check_scalar(name, value, dict(f.metadata))
+def to_dict(cfg: TrainConfig) -> dict:
+    return configlib.to_dict(cfg)
 
 
-def _coerce(tp: Any, value: Any, name: str) -> Any:
-    origin = typing.get_origin(tp)
-    if dataclasses.is_dataclass(tp):
-        if isinstance(value, tp):
-            return value
-        if not isinstance(value, dict):
-            raise ConfigError(f"{name} must be a mapping of {tp.__name__} fields, got {value!r}")
-        return from_dict(tp, value, prefix=f"{name}.")
-    if origin is tuple:
-        args = typing.get_args(tp)
-        if not isinstance(value, (list, tuple)):
-            raise ConfigError(f"{name}={value!r} must be a list")
-        if len(args) == 2 and args[1] is Ellipsis:
-            return tuple(_coerce(args[0], v, name) for v in value)
-        if len(args) != len(value):
-            raise ConfigError(f"{name}={value!r} must have {len(args)} entries")
-        return tuple(_coerce(a, v, name) for a, v in zip(args, value, strict=True))
-    if origin in (typing.Union, types.UnionType):
-        return value
-    if tp is float and isinstance(value, int) and not isinstance(value, bool):
-        return float(value)
-    return value
-
-
-def from_dict(cls: type[T], data: dict, prefix: str = "") -> T:
-    """Build config `cls` from a (nested) dict; unknown keys raise ConfigError naming them."""
-    if data is None:
-        data = {}
-    names = {f.name for f in dataclasses.fields(cls)}
-    unknown = sorted(set(data) - names)
-    if unknown:
-        raise ConfigError(
-            f"unknown config key(s) {', '.join(prefix + u for u in unknown)}: "
-            f"{cls.__name__} has {', '.join(sorted(names))}"
-        )
-    hints = typing.get_type_hints(cls)
-    kwargs = {k: _coerce(hints[k], v, prefix + k) for k, v in data.items()}
-    return cls(**kwargs)
-
-
-def to_dict(cfg: Any) -> dict:
-    """A plain nested dict (tuples as lists) that `from_dict` turns back into the same config."""
-
-    def plain(v: Any) -> Any:
-        if isinstance(v, (tuple, list)):
-            return [plain(x) for x in v]
-        if isinstance(v, dict):
-            return {k: plain(x) for k, x in v.items()}
-        return v
-
-    return plain(dataclasses.asdict(cfg))
-
-
-def parse_override(text: str) -> tuple[list[str], Any]:
-    """`a.b=value` -> (['a', 'b'], value parsed as YAML)."""
-    if "=" not in text:
-        raise ConfigError(f"override {text!r} must look like key=value (e.g. env.max_speed=6)")
-    key, raw = text.split("=", 1)
-    return key.strip().split("."), yaml.safe_load(raw)
-
-
-def apply_overrides(data: dict, overrides: list[str]) -> dict:
-    """Return a copy of nested dict `data` with `key.sub=value` overrides applied."""
-    out = yaml.safe_load(yaml.safe_dump(data)) or {}
-    for text in overrides:
-        keys, value = parse_override(text)
-        node = out
-        for k in keys[:-1]:
-            node = node.setdefault(k, {})
-            if not isinstance(node, dict):
-                raise ConfigError(f"override {text!r}: {k} is not a section")
-        node[keys[-1]] = value
-    return out
-
-
-def load(cls: type[T], path: str | Path | None = None, overrides: list[str] = ()) -> T:
-    """Load config `cls` from a YAML file (or defaults when path is None) plus overrides."""
-    data: dict = {}
-    if path is not None:
-        path = Path(path)
-        if not path.is_file():
-            raise ConfigError(f"config file {str(path)!r} does not exist")
-        data = yaml.safe_load(path.read_text()) or {}
-        if not isinstance(data, dict):
-            raise ConfigError(f"config file {str(path)!r} must hold a mapping at top level")
-    return from_dict(cls, apply_overrides(data, list(overrides)))
+def from_dict(data: dict) -> TrainConfig:
+    return configlib.from_dict(TrainConfig, data)

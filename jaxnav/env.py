@@ -15,7 +15,7 @@ import mujoco
 from brax.envs.base import Env, State
 from mujoco import mjx
 
-from jaxnav.config import ConfigError, param, validate
+from jaxnav.configlib import ConfigError, param, validate
 from jaxnav.sim import controller, forest, lidar, quadrotor
 from jaxnav.sim.math import quat_to_mat, yaw_of, yaw_quat
 
@@ -268,7 +268,10 @@ class NavEnv(Env):
         height = jnp.where(z > z_max, -((z - z_max) ** 2), jnp.where(z < z_min, -((z - z_min) ** 2), 0.0))
         return {
             "r_vel": jnp.clip(jnp.dot(vel, goal_dir), -cfg.max_speed, cfg.max_speed),
-            "r_safety": jnp.mean(jnp.log(jnp.clip(distances, cfg.safety_eps, cfg.lidar.range))),
+            # The paper's mean log(clip(d, eps, R)) shifted by -log R: 0 in open space. Unshifted,
+            # it pays log R (1.39) per step for merely staying alive, which outweighs the goal
+            # bonus and makes circling until the time limit better than arriving.
+            "r_safety": jnp.mean(jnp.log(jnp.clip(distances, cfg.safety_eps, cfg.lidar.range) / cfg.lidar.range)),
             "r_height": height,
             "r_smooth": -jnp.sum((vel - prev_vel) ** 2),
         }

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from helpers import place, world
 
-from jaxnav.config import ConfigError, from_dict
+from jaxnav.configlib import ConfigError, from_dict
 from jaxnav.env import METRIC_KEYS, EnvConfig, NavEnv, split_obs
 from jaxnav.sim import lidar
 from jaxnav.vec_env import VecNavEnv
@@ -90,9 +90,9 @@ def test_obstacle_at_known_distance_sets_safety_reward_and_cost(env, base, step)
     d = s.pipeline_state
     dist = np.asarray(lidar.scan(w, d.qpos[:3], d.qpos[3:7], env.config.lidar))
     assert dist[0, 1] == pytest.approx(0.6, abs=2e-3)
-    expected_safety = np.mean(np.log(np.clip(dist, 0.1, 4.0)))
+    expected_safety = np.mean(np.log(np.clip(dist, 0.1, 4.0) / 4.0))
     assert float(s.metrics["r_safety"]) == pytest.approx(expected_safety, abs=1e-5)
-    assert float(s.metrics["r_safety"]) < np.log(4.0) - 0.01
+    assert float(s.metrics["r_safety"]) < -0.01
     assert float(s.info["cost"]) == pytest.approx(0.5 * (1.0 - dist.min()), abs=1e-5)
     assert float(s.metrics["collision"]) == 0.0 and float(s.done) == 0.0
 
@@ -100,7 +100,7 @@ def test_obstacle_at_known_distance_sets_safety_reward_and_cost(env, base, step)
 def test_open_space_has_no_cost_and_max_safety(base, step):
     s = step(place(base, world()), jnp.zeros(3))
     assert float(s.info["cost"]) == 0.0
-    assert float(s.metrics["r_safety"]) == pytest.approx(np.log(4.0), abs=1e-5)
+    assert float(s.metrics["r_safety"]) == pytest.approx(0.0, abs=1e-6)
     assert float(s.metrics["r_height"]) == 0.0
 
 

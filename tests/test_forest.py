@@ -4,7 +4,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from jaxnav.config import ConfigError
+from jaxnav.configlib import ConfigError
 from jaxnav.sim import forest
 
 

@@ -14,7 +14,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from jaxnav.config import param, validate
+from jaxnav.configlib import param, validate
 from jaxnav.sim import quadrotor
 from jaxnav.sim.math import normalize, quat_to_mat, vee
 
@@ -94,5 +94,18 @@ def rotor_thrusts(
     e_rot = 0.5 * vee(rot_des.T @ rot - rot.T @ rot_des)
     # Desired body rates are zero: the velocity loop is far slower than the attitude loop.
     moment = -p.kr * e_rot - p.kw * omega + jnp.cross(omega, p.inertia * omega)
-    wrench = jnp.concatenate([thrust[None], moment])
-    return jnp.clip(p.mixer @ wrench, 0.0, p.max_thrust)
+    return mix(thrust, moment, p)
+
+
+def mix(thrust: jax.Array, moment: jax.Array, p: ControllerParams) -> jax.Array:
+    """Rotor thrusts [4] for a collective thrust and body moments [3], within [0, max_thrust].
+
+    When the moments cannot be met, they are scaled down (direction kept) rather than clipped
+    rotor by rotor: clipping one rotor at zero would add net thrust and make the drone climb.
+    """
+    thrust = jnp.clip(thrust, 0.0, 4.0 * p.max_thrust)
+    base = p.mixer[:, 0] * thrust  # equal share of the collective thrust
+    diff = p.mixer[:, 1:] @ moment
+    room = jnp.where(diff > 0, p.max_thrust - base, base)  # distance to the bound diff moves toward
+    scale = jnp.min(jnp.where(jnp.abs(diff) > 1e-9, room / jnp.maximum(jnp.abs(diff), 1e-9), jnp.inf))
+    return jnp.clip(base + jnp.clip(scale, 0.0, 1.0) * diff, 0.0, p.max_thrust)

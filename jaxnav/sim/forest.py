@@ -13,7 +13,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from jaxnav.config import param, validate
+from jaxnav.configlib import ConfigError, param, validate
 
 
 @dataclasses.dataclass(frozen=True)
@@ -35,8 +35,6 @@ class ForestConfig:
 
     def __post_init__(self) -> None:
         validate(self)
-        from jaxnav.config import ConfigError
-
         if self.num_obstacles > self.max_obstacles:
             raise ConfigError(
                 f"ForestConfig.num_obstacles={self.num_obstacles} exceeds "

@@ -13,7 +13,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxnav.config import param, validate
+from jaxnav.configlib import param, validate
 from jaxnav.sim.forest import Forest
 from jaxnav.sim.math import quat_to_mat
 

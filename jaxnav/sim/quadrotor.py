@@ -13,7 +13,7 @@ import dataclasses
 import mujoco
 import numpy as np
 
-from jaxnav.config import param, validate
+from jaxnav.configlib import param, validate
 
 GRAVITY = 9.81
 

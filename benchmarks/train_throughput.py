@@ -1,0 +1,69 @@
+"""Training throughput: env steps/s with PPO updates included, compile time, peak GPU memory.
+
+    python -m benchmarks.train_throughput --config configs/smoke.yaml            # CPU
+    python -m benchmarks.train_throughput --config configs/paper.yaml --env-multipliers 1 2 4   # GPU
+
+Each timed call runs `--iterations` full iterations (rollout + GAE + update + dual step) in one
+jitted scan; steps/s is the median over `--reps` calls after a warm-up.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import datetime
+
+import jax
+
+from benchmarks.common import compile_and_time, device_name, median, print_table, versions, write_json
+from jaxnav import config as config_lib
+from jaxnav.agents.networks import count_params
+from jaxnav.train import build_program
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--config", default="configs/paper.yaml")
+    p.add_argument("--iterations", type=int, default=5)
+    p.add_argument("--reps", type=int, default=3)
+    p.add_argument("--env-multipliers", type=int, nargs="+", default=[1])
+    p.add_argument("--json", default=None)
+    p.add_argument("overrides", nargs="*")
+    args = p.parse_args()
+    print(f"device {device_name()}  versions {versions()}")
+    base = config_lib.load(args.config, args.overrides)
+    rows = []
+    for mult in args.env_multipliers:
+        cfg = dataclasses.replace(base, ppo=dataclasses.replace(base.ppo, num_envs=base.ppo.num_envs * mult))
+        prog = build_program(cfg)
+        state = jax.jit(prog.init)(jax.random.key(0))
+        fn = lambda s: prog.run(s, args.iterations)  # noqa: E731
+        compile_s, times = compile_and_time(fn, (state,), args.reps)
+        steps = cfg.ppo.batch_size * args.iterations
+        mem = jax.devices()[0].memory_stats() or {}
+        row = dict(
+            num_envs=cfg.ppo.num_envs,
+            unroll=cfg.ppo.unroll_length,
+            params=count_params(state.params),
+            compile_s=compile_s,
+            steps_per_s=steps / median(times),
+            peak_mem_gb=mem.get("peak_bytes_in_use", 0) / 2**30,
+            times_s=times,
+        )
+        rows.append(row)
+        print_table([row], ["num_envs", "unroll", "params", "compile_s", "steps_per_s", "peak_mem_gb"])
+    write_json(
+        args.json,
+        dict(
+            date=datetime.date.today().isoformat(),
+            device=device_name(),
+            versions=versions(),
+            config=args.config,
+            overrides=args.overrides,
+            rows=rows,
+        ),
+    )
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,23 @@
+# A tiny run that finishes on a 2-core CPU in about 3 minutes and visibly learns to head for
+# the goal. Small network, sparse forest, few envs: for trying the pipeline, not for results.
+total_env_steps: 204800
+seed: 0
+chunk_iterations: 10
+env:
+  num_obstacles: 20
+  max_obstacles: 32
+  max_episode_seconds: 20.0
+  lidar:
+    cull_k: 16
+network:
+  conv_channels: [8, 16, 32, 32]
+  embed_dim: 32
+  state_dim: 16
+  trunk: [64]
+ppo:
+  num_envs: 64
+  unroll_length: 32
+  num_minibatches: 4
+  update_epochs: 2
+  learning_rate: 0.001
+  safe: true

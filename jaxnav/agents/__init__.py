@@ -1,0 +1,1 @@
+"""Agents: networks, the Beta policy and Safe PPO (PPO-Lagrangian)."""

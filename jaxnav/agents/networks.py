@@ -1,0 +1,169 @@
+"""Actor-critic networks (Flax linen): LiDAR encoder, state embedding, shared trunk, 3 heads.
+
+The LiDAR grid [B, 36, 4] (azimuth x elevation) passes four convolutions with asymmetric
+kernels and progressive downsampling; the last two are depthwise-separable (`dsc=True`) or
+standard (`dsc=False`, the Vanilla PPO ablation). Azimuth is circular, so it is padded by
+wrap-around; elevation is zero-padded. Convolutions are written as shifted slices: a standard
+conv becomes one matmul over gathered patches, a depthwise conv a sum of shifted
+multiply-adds. Both beat `nn.Conv` with `feature_group_count` on such tiny tensors on a GPU.
+
+Default layer sizes and their parameter counts (`python -m jaxnav.train --summary` prints them):
+
+    conv1  5x3,  1 -> 16, stride (2, 1)         256     -> [18, 4, 16]
+    conv2  5x3, 16 -> 64, stride (2, 1)      15,424     -> [ 9, 4, 64]
+    dsc3   5x3 depthwise + 1x1 64 -> 128, s (1, 2)   9,344 -> [ 9, 2, 128]
+    dsc4   3x3 depthwise + 1x1 128 -> 128, s (3, 2) 17,792 -> [ 3, 1, 128]
+    embed  384 -> 128 + LayerNorm            49,536
+    state  13 -> 64                             896
+    trunk  192 -> 192 -> 64                  49,408
+    heads  actor 64 -> 6, critic 64 -> 1, cost critic 64 -> 1   520
+    total                                   143,176   (paper: 143,208)
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxnav.agents.distributions import Beta
+from jaxnav.configlib import param, validate
+
+
+@dataclasses.dataclass(frozen=True)
+class NetworkConfig:
+    """Encoder and head sizes; `dsc=False` swaps the last two convs for standard ones."""
+
+    dsc: bool = param(True)
+    conv_channels: tuple[int, int, int, int] = param((16, 64, 128, 128), lo=1, hi=4096)
+    embed_dim: int = param(128, lo=1, hi=8192)
+    state_dim: int = param(64, lo=1, hi=8192)
+    trunk: tuple[int, ...] = param((192, 64), lo=1, hi=8192)
+    beta_offset: float = param(1.0, lo=0.0, doc="alpha, beta = softplus(z) + c; c >= 1 keeps them unimodal")
+    activation: str = param("elu", choices=("elu", "relu", "tanh", "silu"))
+
+    def __post_init__(self) -> None:
+        validate(self)
+
+
+# (kernel (az, el), stride (az, el)) per conv layer.
+CONV_LAYOUT = (((5, 3), (2, 1)), ((5, 3), (2, 1)), ((5, 3), (1, 2)), ((3, 3), (3, 2)))
+ACTIVATIONS: dict[str, Callable] = {"elu": nn.elu, "relu": nn.relu, "tanh": nn.tanh, "silu": nn.silu}
+
+
+def _shifted(x: jax.Array, kernel: tuple[int, int], stride: tuple[int, int]) -> list[jax.Array]:
+    """The kh * kw shifted, strided views of x [B, H, W, C] that a conv's taps read."""
+    kh, kw = kernel
+    sh, sw = stride
+    h, w = x.shape[1], x.shape[2]
+    ho, wo = -(-h // sh), -(-w // sw)
+    ph, pw = kh // 2, kw // 2
+    x = jnp.concatenate([x[:, h - ph :], x, x[:, :ph]], axis=1) if ph else x  # circular azimuth
+    x = jnp.pad(x, ((0, 0), (0, 0), (pw, pw), (0, 0)))  # zero-padded elevation
+    return [x[:, i : i + sh * (ho - 1) + 1 : sh, j : j + sw * (wo - 1) + 1 : sw] for i in range(kh) for j in range(kw)]
+
+
+class Conv(nn.Module):
+    """Standard 2-D conv as one matmul over gathered patches."""
+
+    features: int
+    kernel: tuple[int, int]
+    stride: tuple[int, int]
+
+    @nn.compact
+    def __call__(self, x: jax.Array) -> jax.Array:
+        patches = jnp.concatenate(_shifted(x, self.kernel, self.stride), axis=-1)
+        return nn.Dense(self.features, kernel_init=nn.initializers.lecun_normal())(patches)
+
+
+class DepthwiseConv(nn.Module):
+    """Per-channel 2-D conv as a sum of shifted multiply-adds."""
+
+    kernel: tuple[int, int]
+    stride: tuple[int, int]
+
+    @nn.compact
+    def __call__(self, x: jax.Array) -> jax.Array:
+        taps = self.kernel[0] * self.kernel[1]
+        c = x.shape[-1]
+        w = self.param("kernel", nn.initializers.normal(np.sqrt(1.0 / taps)), (taps, c))
+        b = self.param("bias", nn.initializers.zeros, (c,))
+        return sum(v * w[t] for t, v in enumerate(_shifted(x, self.kernel, self.stride))) + b
+
+
+class LidarEncoder(nn.Module):
+    """[B, 36, 4] proximities -> [B, embed_dim] LayerNorm'd features."""
+
+    cfg: NetworkConfig
+
+    @nn.compact
+    def __call__(self, scan: jax.Array) -> jax.Array:
+        act = ACTIVATIONS[self.cfg.activation]
+        x = scan[..., None]
+        for i, ((kernel, stride), ch) in enumerate(zip(CONV_LAYOUT, self.cfg.conv_channels, strict=True)):
+            if i >= 2 and self.cfg.dsc:
+                x = DepthwiseConv(kernel, stride, name=f"dsc{i + 1}_depthwise")(x)
+                x = nn.Dense(ch, name=f"dsc{i + 1}_pointwise")(x)
+            else:
+                x = Conv(ch, kernel, stride, name=f"conv{i + 1}")(x)
+            x = act(x)
+        x = x.reshape(*x.shape[:-3], -1)
+        x = nn.Dense(self.cfg.embed_dim, name="embed")(x)
+        return nn.LayerNorm(name="embed_norm")(x)
+
+
+class ActorCritic(nn.Module):
+    """obs [B, 157] -> (Beta policy, reward value [B], cost value [B])."""
+
+    cfg: NetworkConfig
+    num_azimuth: int = 36
+    num_elevation: int = 4
+    action_size: int = 3
+
+    @nn.compact
+    def __call__(self, obs: jax.Array) -> tuple[Beta, jax.Array, jax.Array]:
+        act = ACTIVATIONS[self.cfg.activation]
+        proprio = obs[..., :13]
+        scan = obs[..., 13:].reshape(*obs.shape[:-1], self.num_azimuth, self.num_elevation)
+        lidar = LidarEncoder(self.cfg, name="encoder")(scan)
+        state = nn.Dense(self.cfg.state_dim, name="state_embed")(proprio)
+        h = jnp.concatenate([lidar, act(state)], axis=-1)
+        for i, width in enumerate(self.cfg.trunk):
+            h = act(nn.Dense(width, kernel_init=nn.initializers.orthogonal(np.sqrt(2)), name=f"trunk{i}")(h))
+        z = nn.Dense(2 * self.action_size, kernel_init=nn.initializers.orthogonal(0.01), name="actor_head")(h)
+        alpha, beta = jnp.split(nn.softplus(z) + self.cfg.beta_offset, 2, axis=-1)
+        value = nn.Dense(1, kernel_init=nn.initializers.orthogonal(1.0), name="critic_head")(h)[..., 0]
+        cost_value = nn.Dense(1, kernel_init=nn.initializers.orthogonal(1.0), name="cost_critic_head")(h)[..., 0]
+        return Beta(alpha, beta), value, cost_value
+
+
+ACTOR_OUTPUT_LAYER = "actor_head"
+
+
+def make_network(cfg: NetworkConfig, obs_size: int = 157) -> tuple[ActorCritic, Callable[[jax.Array], dict]]:
+    """The module and an `init(key) -> params` for observations of `obs_size`."""
+    net = ActorCritic(cfg)
+    return net, lambda key: net.init(key, jnp.zeros((1, obs_size)))["params"]
+
+
+def count_params(params) -> int:
+    return int(sum(np.prod(x.shape) for x in jax.tree.leaves(params)))
+
+
+def param_table(params) -> list[tuple[str, int]]:
+    """(module path, parameter count) per leaf module, in definition order."""
+    rows: list[tuple[str, int]] = []
+
+    def walk(tree, prefix):
+        if all(not isinstance(v, dict) for v in tree.values()):
+            rows.append((prefix, count_params(tree)))
+            return
+        for k, v in tree.items():
+            walk(v, f"{prefix}/{k}" if prefix else k)
+
+    walk(jax.tree.map(lambda x: x, dict(params)), "")
+    return rows

@@ -1,0 +1,166 @@
+"""Orbax checkpoints of the whole train state, and `load_policy` for evaluation.
+
+A run directory holds `config.yaml` and `checkpoints/<iteration>/` (orbax, written to a
+temporary folder and renamed when complete, so a checkpoint is never half-written).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import orbax.checkpoint as ocp
+import yaml
+
+from jaxnav import config as config_lib
+from jaxnav.agents import distributions
+from jaxnav.agents.networks import ActorCritic, make_network
+from jaxnav.configlib import ConfigError
+from jaxnav.env import EnvConfig
+
+CONFIG_FILE = "config.yaml"
+CHECKPOINT_DIR = "checkpoints"
+
+
+def _is_key(x: Any) -> bool:
+    return hasattr(x, "dtype") and jax.dtypes.issubdtype(x.dtype, jax.dtypes.prng_key)
+
+
+def _to_saveable(tree: Any) -> dict[str, Any]:
+    """Leaves by flat index, typed PRNG keys as uint32 data, empty arrays dropped (orbax
+    rejects zero-size arrays, and mjx.Data has several)."""
+    leaves = jax.tree.leaves(tree)
+    leaves = [jax.random.key_data(x) if _is_key(x) else x for x in leaves]
+    return {f"{i:05d}": x for i, x in enumerate(leaves) if x.size}
+
+
+def _from_saved(saved: dict[str, Any], like: Any) -> Any:
+    leaves, treedef = jax.tree.flatten(like)
+    out = []
+    for i, ref in enumerate(leaves):
+        x = saved.get(f"{i:05d}", ref)
+        out.append(jax.random.wrap_key_data(x) if _is_key(ref) else x)
+    return jax.tree.unflatten(treedef, out)
+
+
+def write_config(run_dir: Path, cfg: config_lib.TrainConfig) -> None:
+    run_dir.mkdir(parents=True, exist_ok=True)
+    tmp = run_dir / (CONFIG_FILE + ".tmp")
+    tmp.write_text(yaml.safe_dump(config_lib.to_dict(cfg), sort_keys=False))
+    tmp.replace(run_dir / CONFIG_FILE)
+
+
+def read_config(run_dir: Path) -> config_lib.TrainConfig:
+    path = Path(run_dir) / CONFIG_FILE
+    if not path.is_file():
+        raise FileNotFoundError(f"no {CONFIG_FILE} in {str(run_dir)!r}: not a jaxnav run directory")
+    return config_lib.from_dict(yaml.safe_load(path.read_text()))
+
+
+def manager(run_dir: Path, keep: int = 3) -> ocp.CheckpointManager:
+    opts = ocp.CheckpointManagerOptions(max_to_keep=keep, create=True)
+    return ocp.CheckpointManager(Path(run_dir).absolute() / CHECKPOINT_DIR, options=opts)
+
+
+def save(mgr: ocp.CheckpointManager, step: int, state: Any, cfg: config_lib.TrainConfig) -> None:
+    """Save `state` as checkpoint `step` (blocks until the files are complete)."""
+    mgr.save(
+        step,
+        args=ocp.args.Composite(
+            state=ocp.args.StandardSave(_to_saveable(state)),
+            # The params again on their own: load_policy reads them without the env state.
+            params=ocp.args.StandardSave(state.params),
+            config=ocp.args.JsonSave(config_lib.to_dict(cfg)),
+        ),
+    )
+    mgr.wait_until_finished()
+
+
+def restore(mgr: ocp.CheckpointManager, like: Any, step: int | None = None) -> tuple[Any, dict]:
+    """(state shaped like `like`, saved config dict) of checkpoint `step` (default: latest)."""
+    step = mgr.latest_step() if step is None else step
+    if step is None:
+        raise FileNotFoundError(f"no checkpoint under {mgr.directory}")
+    abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, _to_saveable(like))
+    out = mgr.restore(
+        step, args=ocp.args.Composite(state=ocp.args.StandardRestore(abstract), config=ocp.args.JsonRestore())
+    )
+    return _from_saved(out["state"], like), out["config"]
+
+
+class Policy:
+    """A trained actor: `policy(obs)` is the deterministic action (the Beta mode mapped to
+    [-1, 1]^3), `policy(obs, key)` a sampled one; obs is [157] or [..., 157]. Pure and
+    jit/vmap-friendly: the parameters are a pytree attribute, not hidden state."""
+
+    def __init__(self, params: Any, net: ActorCritic, config: config_lib.TrainConfig):
+        self.params = params
+        self.net = net
+        self.config = config
+        self.env_config: EnvConfig = config.env
+
+    def distribution(self, obs: jax.Array) -> distributions.Beta:
+        dist, _, _ = self.net.apply({"params": self.params}, jnp.atleast_2d(obs))
+        return dist
+
+    def __call__(self, obs: jax.Array, key: jax.Array | None = None) -> jax.Array:
+        dist = self.distribution(obs)
+        u = dist.mode() if key is None else dist.sample(key)
+        a = distributions.to_action(u)
+        return a[0] if obs.ndim == 1 else a.reshape(*obs.shape[:-1], a.shape[-1])
+
+
+def _find_run(path: Path) -> tuple[Path, int | None]:
+    """A run dir, or a checkpoint folder `<run>/checkpoints/<step>` -> (run dir, step)."""
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"checkpoint path {str(path)!r} does not exist")
+    if (path / CONFIG_FILE).is_file():
+        return path, None
+    if path.parent.name == CHECKPOINT_DIR and (path.parent.parent / CONFIG_FILE).is_file() and path.name.isdigit():
+        return path.parent.parent, int(path.name)
+    raise FileNotFoundError(f"{str(path)!r} is neither a run directory (with {CONFIG_FILE}) nor one of its checkpoints")
+
+
+def load_policy(run_dir_or_checkpoint: str | Path, expect: config_lib.TrainConfig | None = None) -> Policy:
+    """Load the policy of a run directory (latest checkpoint) or of one checkpoint folder.
+
+    `expect`: fail with a clear message if the run's network or env config differs from it.
+    """
+    run_dir, step = _find_run(Path(run_dir_or_checkpoint))
+    cfg = read_config(run_dir)
+    if expect is not None:
+        diff = config_diff(config_lib.to_dict(expect), config_lib.to_dict(cfg))
+        if diff:
+            raise ConfigError(f"checkpoint {str(run_dir)!r} was trained with a different config: {diff}")
+    net, init = make_network(cfg.network, cfg.env.observation_size)
+    like = jax.eval_shape(init, jax.random.key(0))
+    mgr = manager(run_dir)
+    step = mgr.latest_step() if step is None else step
+    if step is None:
+        raise FileNotFoundError(f"run {str(run_dir)!r} has no checkpoint yet")
+    abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, like)
+    try:
+        out = mgr.restore(
+            step,
+            args=ocp.args.Composite(params=ocp.args.StandardRestore(abstract)),
+        )
+    except (ValueError, KeyError) as e:
+        raise ConfigError(f"checkpoint {step} in {str(run_dir)!r} does not match its config's network: {e}") from e
+    return Policy(out["params"], net, cfg)
+
+
+def config_diff(a: dict, b: dict, prefix: str = "") -> str:
+    """'key: a != b' for every differing leaf of two nested config dicts."""
+    out = []
+    for k in sorted(set(a) | set(b)):
+        va, vb = a.get(k), b.get(k)
+        if isinstance(va, dict) and isinstance(vb, dict):
+            sub = config_diff(va, vb, f"{prefix}{k}.")
+            if sub:
+                out.append(sub)
+        elif va != vb:
+            out.append(f"{prefix}{k}: {va!r} != {vb!r}")
+    return "; ".join(out)

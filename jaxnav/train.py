@@ -1,0 +1,248 @@
+"""`python -m jaxnav.train`: train a navigation policy with Safe PPO.
+
+    python -m jaxnav.train                                  # configs/paper.yaml (needs a GPU)
+    python -m jaxnav.train --config configs/smoke.yaml      # about 3 minutes on a 2-core CPU
+    python -m jaxnav.train --run-dir runs/a ppo.num_envs=2048 env.max_speed=6
+    python -m jaxnav.train --run-dir runs/a --resume        # continue exactly where it stopped
+    python -m jaxnav.train --summary                        # parameter table, then exit
+
+The scanned iteration runs in chunks of `chunk_iterations`; between chunks the CLI shows
+progress, appends every iteration's metrics to DIR/metrics.jsonl and TensorBoard, and saves an
+orbax checkpoint of the whole train state. A non-finite loss stops the run and keeps the last
+good checkpoint.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from jaxnav import checkpoint
+from jaxnav import config as config_lib
+from jaxnav.agents.networks import count_params, make_network, param_table
+from jaxnav.agents.safe_ppo import Program, data_mesh, make_program
+from jaxnav.configlib import ConfigError
+from jaxnav.env import NavEnv
+from jaxnav.vec_env import VecNavEnv
+
+CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"
+DEFAULT_CONFIG = CONFIG_DIR / "paper.yaml"
+# Measured on the 2-core CI CPU with configs/smoke.yaml (benchmarks/RESULTS.md): the basis of
+# the duration estimate printed when no GPU is present.
+CPU_STEPS_PER_S = 2_000
+
+
+def build_program(cfg: config_lib.TrainConfig, mesh=None) -> Program:
+    """The Safe PPO program of a run config: env, network and scanned iteration."""
+    env = VecNavEnv(NavEnv(cfg.env), cfg.ppo.num_envs)
+    net, init = make_network(cfg.network, cfg.env.observation_size)
+    return make_program(cfg.ppo, env, net, init, cfg.num_iterations, mesh=mesh or data_mesh())
+
+
+def resolve_config_path(path: str | None) -> Path:
+    if path is None:
+        return DEFAULT_CONFIG
+    p = Path(path)
+    if not p.exists() and (CONFIG_DIR / p.name).exists():
+        return CONFIG_DIR / p.name
+    if not p.exists():
+        raise ConfigError(
+            f"config file {path!r} does not exist (shipped configs: {sorted(q.name for q in CONFIG_DIR.glob('*.yaml'))})"
+        )
+    return p
+
+
+def print_summary(cfg: config_lib.TrainConfig) -> int:
+    _, init = make_network(cfg.network, cfg.env.observation_size)
+    params = jax.eval_shape(init, jax.random.key(0))
+    rows = param_table(params)
+    width = max(len(name) for name, _ in rows)
+    print(f"{'module'.ljust(width)}  parameters")
+    for name, n in rows:
+        print(f"{name.ljust(width)}  {n:>10,}")
+    total = count_params(params)
+    print(f"total parameters: {total}")
+    return total
+
+
+def _host_metrics(metrics: dict) -> list[dict]:
+    arr = {k: np.asarray(v) for k, v in metrics.items()}
+    n = len(next(iter(arr.values())))
+    return [{k: float(v[i]) for k, v in arr.items()} for i in range(n)]
+
+
+def _no_gpu_notice(cfg: config_lib.TrainConfig, cfg_path: Path) -> None:
+    hours = cfg.total_env_steps / CPU_STEPS_PER_S / 3600
+    print(
+        f"No GPU found (jax backend: {jax.default_backend()}). {cfg_path.name} trains {cfg.total_env_steps:,} env steps: "
+        f"about {hours:,.0f} hours on a CPU at ~{CPU_STEPS_PER_S:,} steps/s, minutes on one H100.\n"
+        f"For a CPU run try:  python -m jaxnav.train --config configs/smoke.yaml\n"
+        f"(or pass --allow-cpu to train {cfg_path.name} here anyway)."
+    )
+
+
+class Logger:
+    """metrics.jsonl + TensorBoard, one row per iteration."""
+
+    def __init__(self, run_dir: Path):
+        self.path = run_dir / "metrics.jsonl"
+        self.tb = None
+        try:
+            from tensorboardX import SummaryWriter
+
+            self.tb = SummaryWriter(str(run_dir / "tensorboard"))
+        except ImportError:  # TensorBoard is optional: the JSONL has everything
+            pass
+
+    def write(self, rows: list[dict]) -> None:
+        with self.path.open("a") as f:
+            for r in rows:
+                f.write(json.dumps(r) + "\n")
+        if self.tb:
+            for r in rows:
+                for k, v in r.items():
+                    if k != "env_steps":
+                        self.tb.add_scalar(k, v, r["env_steps"])
+            self.tb.flush()
+
+    def truncate_after(self, iteration: int) -> None:
+        """Drop rows past `iteration` (left by a run that died after its last checkpoint)."""
+        if not self.path.exists():
+            return
+        keep = [ln for ln in self.path.read_text().splitlines() if ln and json.loads(ln)["iteration"] <= iteration]
+        self.path.write_text("".join(ln + "\n" for ln in keep))
+
+
+def train(cfg: config_lib.TrainConfig, run_dir: Path, resume: bool = False, quiet: bool = False) -> dict:
+    """Run (or resume) training into `run_dir`; returns the last iteration's metrics."""
+    from tqdm import tqdm
+
+    run_dir.mkdir(parents=True, exist_ok=True)
+    prog = build_program(cfg)
+    mgr = checkpoint.manager(run_dir, cfg.keep_checkpoints)
+    t0 = time.perf_counter()
+    state = jax.jit(prog.init)(jax.random.key(cfg.seed))
+    logger = Logger(run_dir)
+    if resume:
+        if mgr.latest_step() is None:
+            raise FileNotFoundError(f"--resume: no checkpoint in {str(run_dir)!r}")
+        state, _ = checkpoint.restore(mgr, state)
+        logger.truncate_after(int(state.iteration))
+    else:
+        if mgr.latest_step() is not None:
+            raise FileExistsError(f"{str(run_dir)!r} already holds checkpoints: pass --resume or another --run-dir")
+        checkpoint.write_config(run_dir, cfg)
+        logger.path.unlink(missing_ok=True)
+    total = cfg.num_iterations
+    it = int(state.iteration)
+    batch = cfg.ppo.batch_size
+    bar = tqdm(total=total * batch, initial=it * batch, unit="step", unit_scale=True, disable=quiet, file=sys.stdout)
+    last: dict = {}
+    compiled: dict[int, object] = {}  # chunk length -> executable (the last chunk may be shorter)
+    while it < total:
+        n = min(cfg.chunk_iterations, total - it)
+        if n not in compiled:
+            tc = time.perf_counter()
+            compiled[n] = jax.jit(prog.run, static_argnums=1, donate_argnums=0).lower(state, n).compile()
+            bar.write(f"compiled the training chunk ({n} iterations) in {time.perf_counter() - tc:.1f} s")
+        chunk = compiled[n]
+        tc = time.perf_counter()
+        new_state, metrics = chunk(state)
+        rows = _host_metrics(metrics)
+        dt = time.perf_counter() - tc
+        for i, r in enumerate(rows):
+            r["iteration"] = it + i + 1
+            r["env_steps"] = (it + i + 1) * batch
+            r["steps_per_s"] = n * batch / dt
+            r["wall_s"] = time.perf_counter() - t0
+        bad = [r["iteration"] for r in rows if not all(math.isfinite(v) for v in r.values())]
+        if bad:
+            good = mgr.latest_step()
+            msg = (
+                f"non-finite loss or metrics at iteration {bad[0]}: training stopped. "
+                f"Last good checkpoint: {run_dir / checkpoint.CHECKPOINT_DIR / str(good) if good is not None else 'none'}"
+            )
+            bar.close()
+            raise FloatingPointError(msg)
+        state = new_state
+        it += n
+        logger.write(rows)
+        checkpoint.save(mgr, it, state, cfg)
+        last = rows[-1]
+        bar.update(n * batch)
+        bar.set_postfix(
+            sps=f"{last['steps_per_s']:,.0f}",
+            success=f"{last['success_rate']:.2f}",
+            ret=f"{last['episode_return']:.1f}",
+            cost=f"{last['mean_step_cost']:.3f}",
+            lam=f"{last['lagrange']:.3f}",
+        )
+    bar.close()
+    return last
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(
+        prog="python -m jaxnav.train", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    p.add_argument("--config", help=f"YAML run config (default: {DEFAULT_CONFIG.relative_to(CONFIG_DIR.parent)})")
+    p.add_argument("--run-dir", help="output folder (default: runs/<config>-<time>)")
+    p.add_argument("--resume", action="store_true", help="continue the run in --run-dir from its latest checkpoint")
+    p.add_argument("--summary", action="store_true", help="print the per-module parameter table and exit")
+    p.add_argument("--allow-cpu", action="store_true", help="train even without a GPU")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("overrides", nargs="*", metavar="key=value", help="config overrides, e.g. ppo.num_envs=1024")
+    args = p.parse_args(argv)
+    try:
+        if args.resume:
+            if not args.run_dir:
+                raise ConfigError("--resume needs --run-dir")
+            cfg = checkpoint.read_config(Path(args.run_dir))
+            if args.overrides or args.config:
+                raise ConfigError("--resume continues with the run's own config.yaml: drop --config and overrides")
+            cfg_path = Path(args.run_dir) / checkpoint.CONFIG_FILE
+        else:
+            cfg_path = resolve_config_path(args.config)
+            cfg = config_lib.load(cfg_path, args.overrides)
+        if args.summary:
+            print_summary(cfg)
+            return 0
+        if jax.default_backend() == "cpu" and cfg_path.name == DEFAULT_CONFIG.name and not args.allow_cpu:
+            _no_gpu_notice(cfg, cfg_path)
+            return 0
+        run_dir = Path(args.run_dir or f"runs/{cfg_path.stem}-{time.strftime('%Y%m%d-%H%M%S')}")
+        print(
+            f"run dir: {run_dir}  ({cfg.num_iterations} iterations x {cfg.ppo.batch_size:,} env steps, "
+            f"{jax.device_count()} {jax.default_backend()} device(s))"
+        )
+        last = train(cfg, run_dir, resume=args.resume, quiet=args.quiet)
+        if last:
+            print(
+                "final: "
+                + ", ".join(
+                    f"{k}={last[k]:.4g}"
+                    for k in (
+                        "env_steps",
+                        "episode_return",
+                        "success_rate",
+                        "collision_rate",
+                        "mean_step_cost",
+                        "lagrange",
+                    )
+                )
+            )
+    except (ConfigError, FileNotFoundError, FileExistsError, FloatingPointError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2 if not isinstance(e, FloatingPointError) else 3
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,12 +1,14 @@
 # A tiny run that finishes on a 2-core CPU in about 3 minutes and visibly learns to head for
 # the goal. Small network, sparse forest, few envs: for trying the pipeline, not for results.
-total_env_steps: 204800
+total_env_steps: 327680
 seed: 0
 chunk_iterations: 10
 env:
   num_obstacles: 20
   max_obstacles: 32
   max_episode_seconds: 20.0
+  forest:
+    min_start_goal_distance: 8.0
   lidar:
     cull_k: 16
 network:
@@ -15,9 +17,9 @@ network:
   state_dim: 16
   trunk: [64]
 ppo:
-  num_envs: 64
-  unroll_length: 32
+  num_envs: 128
+  unroll_length: 16
   num_minibatches: 4
-  update_epochs: 2
+  update_epochs: 4
   learning_rate: 0.001
   safe: true

@@ -38,7 +38,10 @@ class EnvConfig:
     max_altitude: float = param(3.0, lo=0.0, lo_open=True, unit="m", doc="above: abnormal")
     max_tilt_deg: float = param(70.0, lo=1.0, hi=180.0, unit="deg", doc="above: abnormal")
     # Reward r = w_vel r_vel + w_safety r_safety + l_h r_height + l_s r_smooth + r_event.
-    vel_weight: float = param(1.0, lo=0.0)
+    # Summed over a trip, r_vel is the distance flown toward the goal over dt (1,000 for 20 m at
+    # 50 Hz): weighted 0.1 it is on the scale of the +100 / -50 events, so a crash near the goal
+    # cannot outscore arriving.
+    vel_weight: float = param(0.1, lo=0.0)
     safety_weight: float = param(1.0, lo=0.0)
     height_weight: float = param(1.0, lo=0.0, doc="lambda_h")
     smooth_weight: float = param(1.0, lo=0.0, doc="lambda_s")
@@ -159,14 +162,14 @@ class NavEnv(Env):
             act=hover,
             ctrl=hover,
         )
-        distances = self._scan(world, data)
+        distances, obstacles = self._scan(world, data)
         info = {
             "forest": world,
             "yaw_cmd": yaw,
             "prev_vel": jnp.zeros(3),
             "steps": jnp.zeros((), jnp.int32),
             "truncation": jnp.zeros(()),
-            "cost": self._cost(distances, jnp.zeros(())),
+            "cost": self._cost(obstacles, jnp.zeros(())),
             "num_obstacles": jnp.asarray(n, jnp.int32),
             "rng": k_next,
         }
@@ -189,7 +192,7 @@ class NavEnv(Env):
             qvel=jnp.where(finite, data.qvel, old.qvel),
             act=jnp.where(finite, data.act, old.act),
         )
-        distances = self._scan(world, data)
+        distances, obstacles = self._scan(world, data)
         pos, quat, vel = data.qpos[:3], data.qpos[3:7], data.qvel[:3]
 
         # Events, most severe first: a collision wins over an abnormal state over success.
@@ -208,7 +211,7 @@ class NavEnv(Env):
         steps = info["steps"] + 1
         timeout = ~terminated & (steps >= cfg.max_episode_steps)
 
-        terms = self._reward_terms(world, pos, vel, info["prev_vel"], distances)
+        terms = self._reward_terms(world, pos, vel, info["prev_vel"], obstacles)
         terms["r_event"] = (
             cfg.success_reward * success - cfg.collision_penalty * collision - cfg.abnormal_penalty * abnormal
         ).astype(jnp.float32)
@@ -219,7 +222,7 @@ class NavEnv(Env):
             + cfg.smooth_weight * terms["r_smooth"]
             + terms["r_event"]
         )
-        cost = self._cost(distances, collision.astype(jnp.float32))
+        cost = self._cost(obstacles, collision.astype(jnp.float32))
         flags = {"success": success, "collision": collision, "abnormal": abnormal, "timeout": timeout}
         metrics = {**{k: v.astype(jnp.float32) for k, v in flags.items()}, **terms, "cost": cost}
         info = {
@@ -248,8 +251,10 @@ class NavEnv(Env):
 
         return jax.lax.scan(substep, data, None, length=self.config.policy_substeps)[0]
 
-    def _scan(self, world: forest.Forest, data: mjx.Data) -> jax.Array:
-        return lidar.scan(world, data.qpos[:3], data.qpos[3:7], self.config.lidar)
+    def _scan(self, world: forest.Forest, data: mjx.Data) -> tuple[jax.Array, jax.Array]:
+        """(sensor reading incl. the ground, obstacle-only distances) [36, 4] each."""
+        obstacles, ground = lidar.scan_split(world, data.qpos[:3], data.qpos[3:7], self.config.lidar)
+        return jnp.minimum(obstacles, ground), obstacles
 
     def _observe(self, world: forest.Forest, data: mjx.Data, distances: jax.Array) -> jax.Array:
         pos, quat = data.qpos[:3], data.qpos[3:7]
@@ -259,7 +264,7 @@ class NavEnv(Env):
         proprio = jnp.concatenate([goal_dir, quat, rot.T @ data.qvel[:3], data.qvel[3:]])
         return jnp.concatenate([proprio, lidar.proximity(distances, self.config.lidar).reshape(-1)])
 
-    def _reward_terms(self, world, pos, vel, prev_vel, distances) -> dict[str, jax.Array]:
+    def _reward_terms(self, world, pos, vel, prev_vel, obstacles) -> dict[str, jax.Array]:
         cfg = self.config
         to_goal = world.goal - pos
         goal_dir = to_goal / jnp.maximum(jnp.linalg.norm(to_goal), 1e-6)
@@ -271,14 +276,14 @@ class NavEnv(Env):
             # The paper's mean log(clip(d, eps, R)) shifted by -log R: 0 in open space. Unshifted,
             # it pays log R (1.39) per step for merely staying alive, which outweighs the goal
             # bonus and makes circling until the time limit better than arriving.
-            "r_safety": jnp.mean(jnp.log(jnp.clip(distances, cfg.safety_eps, cfg.lidar.range) / cfg.lidar.range)),
+            "r_safety": jnp.mean(jnp.log(jnp.clip(obstacles, cfg.safety_eps, cfg.lidar.range) / cfg.lidar.range)),
             "r_height": height,
             "r_smooth": -jnp.sum((vel - prev_vel) ** 2),
         }
 
-    def _cost(self, distances: jax.Array, collision: jax.Array) -> jax.Array:
+    def _cost(self, obstacles: jax.Array, collision: jax.Array) -> jax.Array:
         cfg = self.config
-        margin = jnp.maximum(cfg.safe_distance - jnp.min(distances), 0.0) / cfg.safe_distance
+        margin = jnp.maximum(cfg.safe_distance - jnp.min(obstacles), 0.0) / cfg.safe_distance
         return collision + cfg.cost_margin_weight * margin
 
 

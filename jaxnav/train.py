@@ -120,8 +120,19 @@ class Logger:
         self.path.write_text("".join(ln + "\n" for ln in keep))
 
 
-def train(cfg: config_lib.TrainConfig, run_dir: Path, resume: bool = False, quiet: bool = False) -> dict:
-    """Run (or resume) training into `run_dir`; returns the last iteration's metrics."""
+def train(
+    cfg: config_lib.TrainConfig,
+    run_dir: Path,
+    resume: bool = False,
+    quiet: bool = False,
+    max_chunks: int | None = None,
+    stop_after_s: float | None = None,
+) -> dict:
+    """Run (or resume) training into `run_dir`; returns the last iteration's metrics.
+
+    `max_chunks` / `stop_after_s` end the call early after a checkpoint (resume later): for
+    machines with a per-command time limit.
+    """
     from tqdm import tqdm
 
     run_dir.mkdir(parents=True, exist_ok=True)
@@ -146,7 +157,14 @@ def train(cfg: config_lib.TrainConfig, run_dir: Path, resume: bool = False, quie
     bar = tqdm(total=total * batch, initial=it * batch, unit="step", unit_scale=True, disable=quiet, file=sys.stdout)
     last: dict = {}
     compiled: dict[int, object] = {}  # chunk length -> executable (the last chunk may be shorter)
+    chunks = 0
     while it < total:
+        if (max_chunks is not None and chunks >= max_chunks) or (
+            stop_after_s is not None and time.perf_counter() - t0 > stop_after_s
+        ):
+            bar.write(f"stopping early after iteration {it}: resume with --resume --run-dir {run_dir}")
+            break
+        chunks += 1
         n = min(cfg.chunk_iterations, total - it)
         if n not in compiled:
             tc = time.perf_counter()
@@ -198,6 +216,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--summary", action="store_true", help="print the per-module parameter table and exit")
     p.add_argument("--allow-cpu", action="store_true", help="train even without a GPU")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--stop-after-minutes", type=float, help="checkpoint and stop after this much wall time")
     p.add_argument("overrides", nargs="*", metavar="key=value", help="config overrides, e.g. ppo.num_envs=1024")
     args = p.parse_args(argv)
     try:
@@ -222,7 +241,8 @@ def main(argv: list[str] | None = None) -> int:
             f"run dir: {run_dir}  ({cfg.num_iterations} iterations x {cfg.ppo.batch_size:,} env steps, "
             f"{jax.device_count()} {jax.default_backend()} device(s))"
         )
-        last = train(cfg, run_dir, resume=args.resume, quiet=args.quiet)
+        stop = args.stop_after_minutes * 60 if args.stop_after_minutes else None
+        last = train(cfg, run_dir, resume=args.resume, quiet=args.quiet, stop_after_s=stop)
         if last:
             print(
                 "final: "

@@ -88,8 +88,8 @@ def test_obstacle_at_known_distance_sets_safety_reward_and_cost(env, base, step)
     w = world(xy=[(1.1, 0.0)], radius=[0.5], height=[3.0])
     s = step(place(base, w), jnp.zeros(3))
     d = s.pipeline_state
-    dist = np.asarray(lidar.scan(w, d.qpos[:3], d.qpos[3:7], env.config.lidar))
-    assert dist[0, 1] == pytest.approx(0.6, abs=2e-3)
+    dist = np.asarray(lidar.scan_split(w, d.qpos[:3], d.qpos[3:7], env.config.lidar)[0])
+    assert dist[0, 2] == pytest.approx(0.6, abs=2e-3)  # azimuth 0, elevation 0
     expected_safety = np.mean(np.log(np.clip(dist, 0.1, 4.0) / 4.0))
     assert float(s.metrics["r_safety"]) == pytest.approx(expected_safety, abs=1e-5)
     assert float(s.metrics["r_safety"]) < -0.01
@@ -97,11 +97,13 @@ def test_obstacle_at_known_distance_sets_safety_reward_and_cost(env, base, step)
     assert float(s.metrics["collision"]) == 0.0 and float(s.done) == 0.0
 
 
-def test_open_space_has_no_cost_and_max_safety(base, step):
+def test_open_space_has_no_cost_and_only_the_ground_in_view(base, step):
     s = step(place(base, world()), jnp.zeros(3))
     assert float(s.info["cost"]) == 0.0
+    # The ground is seen (the -30 deg beams meet it at 2z = 3 m) but is no obstacle.
     assert float(s.metrics["r_safety"]) == pytest.approx(0.0, abs=1e-6)
     assert float(s.metrics["r_height"]) == 0.0
+    np.testing.assert_allclose(split_obs(s.obs)[1][0, :, 0], 1.0 - 3.0 / 4.0, atol=3e-3)
 
 
 @pytest.mark.parametrize("z, expected", [(2.5, -0.25), (0.7, -0.09), (1.5, 0.0)])

@@ -38,9 +38,9 @@ def test_beam_directions():
     dirs = np.asarray(lidar.beam_directions(cfg))
     assert dirs.shape == (36, 4, 3)
     np.testing.assert_allclose(np.linalg.norm(dirs, axis=-1), 1.0, atol=1e-6)
-    np.testing.assert_allclose(dirs[0, 1], [1.0, 0.0, 0.0], atol=1e-6)  # azimuth 0, elevation 0
-    np.testing.assert_allclose(dirs[9, 1], [0.0, 1.0, 0.0], atol=1e-6)  # 90 deg counter-clockwise
-    np.testing.assert_allclose(np.rad2deg(np.arcsin(dirs[0, :, 2])), [-10, 0, 10, 20], atol=1e-4)
+    np.testing.assert_allclose(dirs[0, 2], [1.0, 0.0, 0.0], atol=1e-6)  # azimuth 0, elevation 0
+    np.testing.assert_allclose(dirs[9, 2], [0.0, 1.0, 0.0], atol=1e-6)  # 90 deg counter-clockwise
+    np.testing.assert_allclose(np.rad2deg(np.arcsin(dirs[0, :, 2])), [-30, -10, 0, 10], atol=1e-4)
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])

@@ -44,6 +44,10 @@ class NetworkConfig:
     state_dim: int = param(64, lo=1, hi=8192)
     trunk: tuple[int, ...] = param((192, 64), lo=1, hi=8192)
     beta_offset: float = param(1.0, lo=0.0, doc="alpha, beta = softplus(z) + c; c >= 1 keeps them unimodal")
+    # Initial alpha = beta: 1.69 (zero bias) is near-uniform noise at 50 Hz, which shakes the
+    # drone; 3 halves the command noise (std of a: 0.38) and still explores.
+    beta_init: float = param(3.0, lo=1.0, lo_open=True)
+    compute_dtype: str = param("float32", choices=("float32", "bfloat16"), doc="matmul/conv dtype; params stay f32")
     activation: str = param("elu", choices=("elu", "relu", "tanh", "silu"))
 
     def __post_init__(self) -> None:
@@ -73,11 +77,12 @@ class Conv(nn.Module):
     features: int
     kernel: tuple[int, int]
     stride: tuple[int, int]
+    dtype: jnp.dtype = jnp.float32
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
         patches = jnp.concatenate(_shifted(x, self.kernel, self.stride), axis=-1)
-        return nn.Dense(self.features, kernel_init=nn.initializers.lecun_normal())(patches)
+        return nn.Dense(self.features, kernel_init=nn.initializers.lecun_normal(), dtype=self.dtype)(patches)
 
 
 class DepthwiseConv(nn.Module):
@@ -85,13 +90,15 @@ class DepthwiseConv(nn.Module):
 
     kernel: tuple[int, int]
     stride: tuple[int, int]
+    dtype: jnp.dtype = jnp.float32
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
         taps = self.kernel[0] * self.kernel[1]
         c = x.shape[-1]
-        w = self.param("kernel", nn.initializers.normal(np.sqrt(1.0 / taps)), (taps, c))
-        b = self.param("bias", nn.initializers.zeros, (c,))
+        w = self.param("kernel", nn.initializers.normal(np.sqrt(1.0 / taps)), (taps, c)).astype(self.dtype)
+        b = self.param("bias", nn.initializers.zeros, (c,)).astype(self.dtype)
+        x = x.astype(self.dtype)
         return sum(v * w[t] for t, v in enumerate(_shifted(x, self.kernel, self.stride))) + b
 
 
@@ -103,17 +110,18 @@ class LidarEncoder(nn.Module):
     @nn.compact
     def __call__(self, scan: jax.Array) -> jax.Array:
         act = ACTIVATIONS[self.cfg.activation]
-        x = scan[..., None]
+        dt = jnp.dtype(self.cfg.compute_dtype)
+        x = scan[..., None].astype(dt)
         for i, ((kernel, stride), ch) in enumerate(zip(CONV_LAYOUT, self.cfg.conv_channels, strict=True)):
             if i >= 2 and self.cfg.dsc:
-                x = DepthwiseConv(kernel, stride, name=f"dsc{i + 1}_depthwise")(x)
-                x = nn.Dense(ch, name=f"dsc{i + 1}_pointwise")(x)
+                x = DepthwiseConv(kernel, stride, dtype=dt, name=f"dsc{i + 1}_depthwise")(x)
+                x = nn.Dense(ch, dtype=dt, name=f"dsc{i + 1}_pointwise")(x)
             else:
-                x = Conv(ch, kernel, stride, name=f"conv{i + 1}")(x)
+                x = Conv(ch, kernel, stride, dtype=dt, name=f"conv{i + 1}")(x)
             x = act(x)
         x = x.reshape(*x.shape[:-3], -1)
-        x = nn.Dense(self.cfg.embed_dim, name="embed")(x)
-        return nn.LayerNorm(name="embed_norm")(x)
+        x = nn.Dense(self.cfg.embed_dim, dtype=dt, name="embed")(x)
+        return nn.LayerNorm(name="embed_norm")(x.astype(jnp.float32))
 
 
 class ActorCritic(nn.Module):
@@ -134,7 +142,13 @@ class ActorCritic(nn.Module):
         h = jnp.concatenate([lidar, act(state)], axis=-1)
         for i, width in enumerate(self.cfg.trunk):
             h = act(nn.Dense(width, kernel_init=nn.initializers.orthogonal(np.sqrt(2)), name=f"trunk{i}")(h))
-        z = nn.Dense(2 * self.action_size, kernel_init=nn.initializers.orthogonal(0.01), name="actor_head")(h)
+        bias = float(np.log(np.expm1(self.cfg.beta_init - self.cfg.beta_offset)))  # softplus^-1
+        z = nn.Dense(
+            2 * self.action_size,
+            kernel_init=nn.initializers.orthogonal(0.01),
+            bias_init=nn.initializers.constant(bias),
+            name="actor_head",
+        )(h)
         alpha, beta = jnp.split(nn.softplus(z) + self.cfg.beta_offset, 2, axis=-1)
         value = nn.Dense(1, kernel_init=nn.initializers.orthogonal(1.0), name="critic_head")(h)[..., 0]
         cost_value = nn.Dense(1, kernel_init=nn.initializers.orthogonal(1.0), name="cost_critic_head")(h)[..., 0]

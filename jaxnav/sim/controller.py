@@ -86,7 +86,10 @@ def rotor_thrusts(
     """
     rot = quat_to_mat(quat)
     force = p.mass * (desired_acceleration(vel, vel_cmd, p) + jnp.array([0.0, 0.0, quadrotor.GRAVITY]))
-    thrust = jnp.dot(force, rot[:, 2])
+    # Lee's collective thrust is F . b3; we take F_z / b3_z instead, so the vertical force is met
+    # whatever the attitude error. Under a jittery 50 Hz policy the projection loses lift and
+    # the drone sinks (about 0.1-0.3 m/s with random commands).
+    thrust = force[2] / jnp.maximum(rot[2, 2], 0.5)
     b3 = normalize(force)
     b1c = jnp.array([jnp.cos(yaw_cmd), jnp.sin(yaw_cmd), 0.0])
     b2 = normalize(jnp.cross(b3, b1c))

@@ -23,7 +23,9 @@ class LidarConfig:
     """Beam layout and range. Azimuth bins start at the body's +x axis, counter-clockwise."""
 
     num_azimuth: int = param(36, lo=1, hi=1024)
-    elevations_deg: tuple[float, ...] = param((-10.0, 0.0, 10.0, 20.0), lo=-90.0, hi=90.0, unit="deg")
+    # The -30 deg beam meets the ground at 2z: inside the height band [1, 2] m it reads the
+    # altitude, which the proprioceptive state (goal direction, attitude, rates) lacks.
+    elevations_deg: tuple[float, ...] = param((-30.0, -10.0, 0.0, 10.0), lo=-90.0, hi=90.0, unit="deg")
     range: float = param(4.0, lo=0.0, lo_open=True, unit="m")
     # Obstacles tested per scan: the nearest `cull_k` by horizontal gap; 0 tests all slots.
     cull_k: int = param(32, lo=0, hi=4096)
@@ -81,11 +83,10 @@ def nearest_slots(forest: Forest, pos: jax.Array, k: int) -> jax.Array:
     return jax.lax.top_k(-gap, k)[1]
 
 
-def scan(forest: Forest, pos: jax.Array, quat: jax.Array, cfg: LidarConfig) -> jax.Array:
-    """Beam distances (m) [num_azimuth, num_elevation], clipped to cfg.range.
-
-    pos: sensor position in the world [3]; quat: world-from-body (w, x, y, z).
-    """
+def scan_split(forest: Forest, pos: jax.Array, quat: jax.Array, cfg: LidarConfig) -> tuple[jax.Array, jax.Array]:
+    """(obstacle distances, ground distances) (m), each [num_azimuth, num_elevation], clipped
+    to cfg.range. The sensor reading is their minimum (`scan`); rewards and costs use the
+    obstacle part, so flying at the nominal altitude is not penalised for seeing the floor."""
     dirs = beam_directions(cfg).reshape(-1, 3) @ quat_to_mat(quat).T  # world frame [M, 3]
     n_slots = forest.xy.shape[0]
     if 0 < cfg.cull_k < n_slots:
@@ -96,9 +97,19 @@ def scan(forest: Forest, pos: jax.Array, quat: jax.Array, cfg: LidarConfig) -> j
     # Obstacles whose horizontal gap exceeds the range cannot be hit; masking them is free.
     reach = jnp.linalg.norm(xy - pos[:2], axis=-1) - radius <= cfg.range
     t = _cylinder_hits(pos, dirs, xy, radius, height, active & reach)
-    t_ground = jnp.where(dirs[:, 2] < 0, -pos[2] / jnp.where(dirs[:, 2] < 0, dirs[:, 2], -1.0), jnp.inf)
-    t = jnp.minimum(t, jnp.where(pos[2] >= 0, t_ground, 0.0))
-    return jnp.clip(t, 0.0, cfg.range).reshape(cfg.num_azimuth, cfg.num_elevation)
+    down = dirs[:, 2] < 0
+    t_ground = jnp.where(down, -pos[2] / jnp.where(down, dirs[:, 2], -1.0), jnp.inf)
+    t_ground = jnp.where(pos[2] >= 0, t_ground, 0.0)
+    shape = (cfg.num_azimuth, cfg.num_elevation)
+    return jnp.clip(t, 0.0, cfg.range).reshape(shape), jnp.clip(t_ground, 0.0, cfg.range).reshape(shape)
+
+
+def scan(forest: Forest, pos: jax.Array, quat: jax.Array, cfg: LidarConfig) -> jax.Array:
+    """Beam distances (m) [num_azimuth, num_elevation], clipped to cfg.range.
+
+    pos: sensor position in the world [3]; quat: world-from-body (w, x, y, z).
+    """
+    return jnp.minimum(*scan_split(forest, pos, quat, cfg))
 
 
 def proximity(distances: jax.Array, cfg: LidarConfig) -> jax.Array:

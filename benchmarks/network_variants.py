@@ -1,0 +1,140 @@
+"""PPO-update throughput of encoder implementations of the same size (GPU layer choice).
+
+    python -m benchmarks.network_variants [--batch 32768] [--reps 3]
+
+For each variant: forward samples/s on the rollout batch and update samples/s (grad + Adam
+over minibatches of --batch), median of --reps timed calls after a warm-up, compile time apart.
+Variants: `shifted` (jaxnav's convs as shifted slices + matmul, f32), `shifted-bf16` (the same
+in bfloat16), `flax-conv` (flax nn.Conv with feature_group_count for the depthwise layers),
+`mlp` (an MLP of about the same parameter count: the ceiling).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import datetime
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+import optax
+
+from benchmarks.common import compile_and_time, device_name, median, print_table, versions, write_json
+from jaxnav.agents import networks
+from jaxnav.agents.networks import CONV_LAYOUT, ActorCritic, NetworkConfig, count_params
+from jaxnav.agents.safe_ppo import PPOConfig, ppo_loss
+
+
+class FlaxConvEncoder(nn.Module):
+    """The same layers with flax nn.Conv (circular azimuth padding by concatenation)."""
+
+    cfg: NetworkConfig
+
+    @nn.compact
+    def __call__(self, scan):
+        x = scan[..., None]
+        for i, ((k, s), ch) in enumerate(zip(CONV_LAYOUT, self.cfg.conv_channels, strict=True)):
+            ph = k[0] // 2
+            x = jnp.concatenate([x[:, x.shape[1] - ph :], x, x[:, :ph]], axis=1)
+            pad = ((0, 0), (k[1] // 2, k[1] // 2))
+            if i >= 2 and self.cfg.dsc:
+                x = nn.Conv(x.shape[-1], k, s, padding=pad, feature_group_count=x.shape[-1])(x)
+                x = nn.Dense(ch)(x)
+            else:
+                x = nn.Conv(ch, k, s, padding=pad)(x)
+            x = nn.elu(x)
+        x = nn.Dense(self.cfg.embed_dim)(x.reshape(x.shape[0], -1))
+        return nn.LayerNorm()(x)
+
+
+class MLPActorCritic(nn.Module):
+    @nn.compact
+    def __call__(self, obs):
+        h = obs
+        for w in (448, 128, 64):
+            h = nn.elu(nn.Dense(w)(h))
+        z = nn.Dense(6)(h)
+        a, b = jnp.split(nn.softplus(z) + 1.0, 2, axis=-1)
+        from jaxnav.agents.distributions import Beta
+
+        return Beta(a, b), nn.Dense(1)(h)[..., 0], nn.Dense(1)(h)[..., 0]
+
+
+def make(variant: str):
+    if variant == "mlp":
+        return MLPActorCritic()
+    if variant == "flax-conv":
+        original = networks.LidarEncoder
+        networks.LidarEncoder = FlaxConvEncoder  # ActorCritic looks the encoder up at call time
+        net = ActorCritic(NetworkConfig())
+        return _Patched(net, original)
+    dtype = "bfloat16" if variant.endswith("bf16") else "float32"
+    return ActorCritic(NetworkConfig(compute_dtype=dtype))
+
+
+class _Patched:
+    """Keeps the flax-conv encoder in place only while this variant runs."""
+
+    def __init__(self, net, original):
+        self.net, self.original = net, original
+
+    def init(self, *a, **k):
+        return self.net.init(*a, **k)
+
+    def apply(self, *a, **k):
+        return self.net.apply(*a, **k)
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--batch", type=int, default=32768, help="minibatch size")
+    p.add_argument("--minibatches", type=int, default=8)
+    p.add_argument("--reps", type=int, default=3)
+    p.add_argument("--variants", nargs="+", default=["shifted", "shifted-bf16", "flax-conv", "mlp"])
+    p.add_argument("--json", default=None)
+    args = p.parse_args()
+    print(f"device {device_name()}  versions {versions()}")
+    rows = []
+    cfg = PPOConfig()
+    opt = optax.chain(optax.clip_by_global_norm(0.5), optax.adam(3e-4))
+    for variant in args.variants:
+        net = make(variant)
+        params = net.init(jax.random.key(0), jnp.zeros((1, 157)))["params"]
+        n = args.batch
+        obs = jax.random.uniform(jax.random.key(1), (args.minibatches, n, 157))
+        batch = dict(obs=obs, u=jnp.full((args.minibatches, n, 3), 0.4), log_prob=jnp.zeros((args.minibatches, n)),
+                     adv=jax.random.normal(jax.random.key(2), (args.minibatches, n)),
+                     cost_adv=jnp.zeros((args.minibatches, n)), target=jnp.ones((args.minibatches, n)),
+                     cost_target=jnp.zeros((args.minibatches, n)))
+
+        def forward(params, obs):
+            return net.apply({"params": params}, obs)[1].sum()
+
+        def update(params, batch):
+            def mb(carry, b):
+                p, s = carry
+                g, _ = jax.grad(ppo_loss, has_aux=True)(p, net, b, jnp.asarray(0.1), cfg)
+                u, s = opt.update(g, s, p)
+                return (optax.apply_updates(p, u), s), None
+
+            (params, _), _ = jax.lax.scan(mb, (params, opt.init(params)), batch)
+            return params
+
+        fc, ft = compile_and_time(forward, (params, obs[0]), args.reps)
+        uc, ut = compile_and_time(update, (params, batch), args.reps)
+        row = dict(variant=variant, params=count_params(params), fwd_compile_s=fc,
+                   fwd_samples_per_s=n / median(ft), upd_compile_s=uc,
+                   upd_samples_per_s=n * args.minibatches / median(ut))
+        if isinstance(net, _Patched):
+            networks.LidarEncoder = net.original
+        rows.append(row)
+        print_table([row], list(row))
+    print()
+    print_table(rows, list(rows[0]))
+    write_json(args.json, dict(date=datetime.date.today().isoformat(), device=device_name(), versions=versions(),
+                               args=vars(args), rows=rows))
+
+
+if __name__ == "__main__":
+    main()

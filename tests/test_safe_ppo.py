@@ -1,0 +1,163 @@
+import os
+import subprocess
+import sys
+import textwrap
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxnav.agents.networks import NetworkConfig, count_params, make_network
+from jaxnav.agents.safe_ppo import PPOConfig, compute_gae, dual_update, ppo_loss
+
+
+def gae_loop(r, v, nv, term, done, gamma, lam):
+    T, B = r.shape
+    adv = np.zeros((T, B))
+    for b in range(B):
+        running = 0.0
+        for t in reversed(range(T)):
+            delta = r[t, b] + gamma * (1 - term[t, b]) * nv[t, b] - v[t, b]
+            running = delta + gamma * lam * (1 - done[t, b]) * running
+            adv[t, b] = running
+    return adv
+
+
+def test_gae_matches_python_loop_with_truncation_and_termination():
+    rng = np.random.default_rng(0)
+    T, B = 12, 5
+    r, v, nv = rng.normal(size=(3, T, B))
+    term = (rng.random((T, B)) < 0.15).astype(np.float32)
+    trunc = ((rng.random((T, B)) < 0.15) & (term == 0)).astype(np.float32)
+    done = np.maximum(term, trunc)
+    adv, target = compute_gae(*(jnp.asarray(x, jnp.float32) for x in (r, v, nv, term, done)), 0.97, 0.9)
+    expected = gae_loop(r, v, nv, term, done, 0.97, 0.9)
+    np.testing.assert_allclose(adv, expected, atol=1e-5)
+    np.testing.assert_allclose(target, expected + v, atol=1e-5)
+
+
+def test_gae_truncation_bootstraps_and_termination_does_not():
+    one = lambda x: jnp.asarray([[x]], jnp.float32)  # noqa: E731
+    # Single step, reward 1, V(s') = 10: truncated -> 1 + 0.9 * 10 - 0; terminated -> 1.
+    adv, _ = compute_gae(one(1.0), one(0.0), one(10.0), one(0.0), one(1.0), 0.9, 0.95)
+    assert float(adv[0, 0]) == pytest.approx(10.0)
+    adv, _ = compute_gae(one(1.0), one(0.0), one(10.0), one(1.0), one(1.0), 0.9, 0.95)
+    assert float(adv[0, 0]) == pytest.approx(1.0)
+
+
+def test_lambda_rises_above_limit_and_falls_to_zero_below():
+    cfg = PPOConfig(lambda_lr=0.5, cost_limit=0.1)
+    lam = jnp.zeros(())
+    for _ in range(3):
+        lam = dual_update(lam, jnp.asarray(0.3), cfg)
+    assert float(lam) == pytest.approx(0.3)
+    for _ in range(10):
+        lam = dual_update(lam, jnp.asarray(0.0), cfg)
+    assert float(lam) == 0.0
+
+
+class FixedPolicy:
+    """A stand-in network whose outputs are given: exercises the loss arithmetic alone."""
+
+    def __init__(self, alpha, beta, value, cost_value):
+        from jaxnav.agents.distributions import Beta
+
+        self.out = (Beta(alpha, beta), value, cost_value)
+
+    def apply(self, params, obs):
+        return self.out
+
+
+def test_clipped_loss_on_a_hand_computed_batch():
+    from scipy import stats
+
+    alpha, beta = jnp.full((2, 1), 2.0), jnp.full((2, 1), 2.0)
+    u = jnp.array([[0.5], [0.2]])
+    logp_new = np.log(stats.beta(2, 2).pdf([0.5, 0.2]))
+    # Old log-probs chosen so the ratios are 1.5 (clipped to 1.2 for a positive advantage)
+    # and 0.5 (clipped to 0.8; min picks the unclipped 0.5 * -1 ... see below).
+    logp_old = logp_new - np.log([1.5, 0.5])
+    batch = dict(
+        obs=jnp.zeros((2, 157)),
+        u=u,
+        log_prob=jnp.asarray(logp_old, jnp.float32),
+        adv=jnp.array([1.0, -1.0]),
+        cost_adv=jnp.array([0.0, 2.0]),
+        target=jnp.array([1.0, 0.0]),
+        cost_target=jnp.array([0.0, 1.0]),
+    )
+    net = FixedPolicy(alpha, beta, jnp.array([0.0, 0.0]), jnp.array([0.0, 0.0]))
+    cfg = PPOConfig(normalize_advantage=False, clip_eps=0.2, value_coef=0.5, cost_value_coef=0.25, entropy_coef=0.0)
+    lam = 0.5
+    loss, aux = ppo_loss(None, net, batch, jnp.asarray(lam), cfg)
+    # A = (A_R - lam A_C) / (1 + lam) = [1/1.5, (-1 - 1)/1.5]
+    a = np.array([1.0, -2.0]) / 1.5
+    ratio = np.array([1.5, 0.5])
+    surrogate = np.minimum(ratio * a, np.clip(ratio, 0.8, 1.2) * a)
+    expected_pg = -surrogate.mean()
+    assert float(aux["policy_loss"]) == pytest.approx(expected_pg, rel=1e-5)
+    assert float(aux["value_loss"]) == pytest.approx(0.5 * np.mean([1.0, 0.0]))
+    assert float(aux["cost_value_loss"]) == pytest.approx(0.5 * np.mean([0.0, 1.0]))
+    assert float(loss) == pytest.approx(expected_pg + 0.5 * 0.25 + 0.25 * 0.25, rel=1e-5)
+    # Plain PPO: the cost advantage and critic drop out.
+    plain, aux = ppo_loss(None, net, batch, jnp.asarray(lam), PPOConfig(normalize_advantage=False, safe=False,
+                                                                          entropy_coef=0.0))
+    ratio_a = np.minimum(ratio * np.array([1.0, -1.0]), np.clip(ratio, 0.8, 1.2) * np.array([1.0, -1.0]))
+    assert float(aux["policy_loss"]) == pytest.approx(-ratio_a.mean(), rel=1e-5)
+    assert float(plain) == pytest.approx(-ratio_a.mean() + 0.5 * 0.25, rel=1e-5)
+
+
+def test_network_matches_paper_size_and_ablation_is_larger():
+    _, init = make_network(NetworkConfig())
+    n = count_params(init(jax.random.key(0)))
+    assert abs(n - 143_208) / 143_208 < 0.05
+    _, init_std = make_network(NetworkConfig(dsc=False))
+    assert count_params(init_std(jax.random.key(0))) > 2 * n
+
+
+def test_azimuth_padding_is_circular():
+    """Rotating the scan by one stride-aligned azimuth step rolls conv1's output: no seam."""
+    from jaxnav.agents.networks import Conv
+
+    conv = Conv(4, (5, 3), (2, 1))
+    x = jax.random.normal(jax.random.key(0), (1, 36, 4, 1))
+    p = conv.init(jax.random.key(1), x)
+    y = conv.apply(p, x)
+    y_rolled = conv.apply(p, jnp.roll(x, 2, axis=1))
+    np.testing.assert_allclose(jnp.roll(y, 1, axis=1), y_rolled, atol=1e-5)
+
+
+TWO_DEVICES = textwrap.dedent(
+    """
+    import jax, numpy as np
+    from jaxnav import config as C
+    from jaxnav.train import build_program
+    from jaxnav.agents.safe_ppo import data_mesh
+    assert jax.device_count() == 2, jax.devices()
+    cfg = C.load("configs/smoke.yaml", ["ppo.num_envs=8", "ppo.unroll_length=8", "ppo.num_minibatches=2",
+                                         "ppo.update_epochs=2", "ppo.lambda_init=0.3"])
+    out = []
+    for devs in (jax.devices()[:1], jax.devices()):
+        prog = build_program(cfg, mesh=data_mesh(devs))
+        state = jax.jit(prog.init)(jax.random.key(0))
+        state, m = jax.jit(prog.iterate)(state)
+        state, m = jax.jit(prog.iterate)(state)
+        out.append((state, m))
+    (s1, m1), (s2, m2) = out
+    assert len(s2.env_state.obs.sharding.device_set) == 2
+    diff = max(float(np.abs(np.asarray(a) - np.asarray(b)).max()) for a, b in zip(jax.tree.leaves(s1.params), jax.tree.leaves(s2.params)))
+    print("max param diff", diff, "lambda", float(s1.lagrange), float(s2.lagrange))
+    assert diff < 1e-4, diff
+    assert abs(float(s1.lagrange) - float(s2.lagrange)) < 1e-6
+    assert abs(float(m1["mean_step_cost"]) - float(m2["mean_step_cost"])) < 1e-6
+    """
+)
+
+
+def test_two_devices_give_the_same_update_as_one():
+    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2", "JAX_PLATFORMS": "cpu"}
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    r = subprocess.run([sys.executable, "-c", TWO_DEVICES], env=env, cwd=root, capture_output=True, text=True,
+                       timeout=900)
+    assert r.returncode == 0, r.stdout + r.stderr[-3000:]

@@ -1,0 +1,142 @@
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxnav import checkpoint
+from jaxnav import config as C
+from jaxnav.configlib import ConfigError
+from jaxnav.evaluate import rollout_episodes
+from jaxnav.train import main, train
+
+TINY = ["ppo.num_envs=8", "ppo.unroll_length=8", "ppo.num_minibatches=2", "ppo.update_epochs=1",
+        "chunk_iterations=2", "total_env_steps=384"]  # 6 iterations in 3 chunks
+
+
+@pytest.fixture(scope="module")
+def tiny_cfg():
+    return C.load("configs/smoke.yaml", TINY)
+
+
+def read_metrics(run_dir):
+    return [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
+
+
+def leaves_equal(a, b):
+    return all(np.array_equal(np.asarray(x), np.asarray(y)) for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b),
+                                                                            strict=True))
+
+
+def test_resume_continues_bit_for_bit(tmp_path, tiny_cfg):
+    train(tiny_cfg, tmp_path / "a", quiet=True)
+    train(tiny_cfg, tmp_path / "b", quiet=True, max_chunks=1)
+    assert checkpoint.manager(tmp_path / "b").latest_step() == 2
+    train(tiny_cfg, tmp_path / "b", resume=True, quiet=True)
+    pa, pb = (checkpoint.load_policy(tmp_path / d) for d in ("a", "b"))
+    assert leaves_equal(pa.params, pb.params)
+    ma, mb = read_metrics(tmp_path / "a"), read_metrics(tmp_path / "b")
+    assert [r["iteration"] for r in mb] == [1, 2, 3, 4, 5, 6]
+    for ra, rb in zip(ma, mb, strict=True):
+        assert {k: v for k, v in ra.items() if k not in ("steps_per_s", "wall_s")} == {
+            k: v for k, v in rb.items() if k not in ("steps_per_s", "wall_s")
+        }
+    # The whole train state round-trips, not just the params.
+    mgr = checkpoint.manager(tmp_path / "a")
+    from jaxnav.train import build_program
+
+    like = jax.jit(build_program(tiny_cfg).init)(jax.random.key(1))
+    state, saved_cfg = checkpoint.restore(mgr, like)
+    assert int(state.iteration) == 6 and saved_cfg == C.to_dict(tiny_cfg)
+    assert state.env_state.obs.shape == (8, 157)
+
+
+def test_load_policy_is_jittable_and_vmappable(tmp_path, tiny_cfg):
+    train(tiny_cfg, tmp_path / "r", quiet=True, max_chunks=1)
+    policy = checkpoint.load_policy(tmp_path / "r")
+    assert policy.env_config == tiny_cfg.env and policy.config == tiny_cfg
+    obs = jax.random.uniform(jax.random.key(0), (5, 157))
+    a = jax.jit(policy)(obs[0])
+    assert a.shape == (3,) and np.all(np.abs(a) <= 1.0)
+    batched = jax.jit(jax.vmap(policy))(obs)
+    np.testing.assert_allclose(batched, policy(obs), atol=1e-5)
+    np.testing.assert_allclose(batched[0], a, atol=1e-5)
+    sampled = jax.jit(policy)(obs, jax.random.key(3))
+    assert sampled.shape == (5, 3) and not np.allclose(sampled, batched)
+    # One checkpoint folder loads too.
+    checkpoint.load_policy(tmp_path / "r" / "checkpoints" / "2")
+
+
+def test_load_policy_rejects_other_configs_and_missing_paths(tmp_path, tiny_cfg):
+    train(tiny_cfg, tmp_path / "r", quiet=True, max_chunks=1)
+    other = C.load("configs/smoke.yaml", [*TINY, "network.trunk=[32]"])
+    with pytest.raises(ConfigError, match="network.trunk"):
+        checkpoint.load_policy(tmp_path / "r", expect=other)
+    with pytest.raises(FileNotFoundError, match="does not exist"):
+        checkpoint.load_policy(tmp_path / "nope")
+    # A checkpoint whose config.yaml was swapped for another network fails with a clear error.
+    checkpoint.write_config(tmp_path / "r", other)
+    with pytest.raises(ConfigError, match="does not match"):
+        checkpoint.load_policy(tmp_path / "r")
+
+
+def test_nan_stops_training_and_keeps_the_last_good_checkpoint(tmp_path, tiny_cfg, monkeypatch, capsys):
+    train(tiny_cfg, tmp_path / "r", quiet=True, max_chunks=1)
+    from jaxnav.agents import safe_ppo
+
+    real = safe_ppo.ppo_loss
+
+    def poisoned(*args, **kwargs):  # a diverged update: every loss non-finite
+        loss, aux = real(*args, **kwargs)
+        return loss * jnp.nan, {**aux, "loss": aux["loss"] * jnp.nan}
+
+    monkeypatch.setattr(safe_ppo, "ppo_loss", poisoned)
+    code = main(["--run-dir", str(tmp_path / "r"), "--resume", "--quiet"])
+    assert code == 3
+    err = capsys.readouterr().err
+    assert "non-finite" in err and "checkpoints/2" in err
+    assert checkpoint.manager(tmp_path / "r").latest_step() == 2
+    assert all(r["iteration"] <= 2 for r in read_metrics(tmp_path / "r"))
+
+
+def test_cli_summary_prints_total(capsys):
+    assert main(["--summary"]) == 0
+    out = capsys.readouterr().out
+    assert "encoder/conv2" in out and out.strip().splitlines()[-1] == "total parameters: 143176"
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["ppo.num_envz=3"], "ppo.num_envz"),
+        (["env.max_speed=-2"], "max_speed"),
+        (["--config", "configs/none.yaml"], "does not exist"),
+        (["--resume"], "--run-dir"),
+    ],
+)
+def test_cli_rejects_bad_input_naming_it(args, message, capsys):
+    assert main([*args, "--summary"]) == 2
+    assert message in capsys.readouterr().err
+
+
+def test_cli_without_gpu_points_to_smoke(capsys):
+    assert main([]) == 0
+    out = capsys.readouterr().out
+    assert "No GPU" in out and "configs/smoke.yaml" in out and "hours" in out
+
+
+def test_smoke_training_improves_return_on_fixed_seeds(tmp_path):
+    cfg = C.load("configs/smoke.yaml", ["total_env_steps=122880"])  # 60 iterations
+    train(cfg, tmp_path / "smoke", quiet=True)
+    trained = checkpoint.load_policy(tmp_path / "smoke")
+    from jaxnav.agents.networks import make_network
+
+    _, init = make_network(cfg.network)
+    untrained = checkpoint.Policy(init(jax.random.key(cfg.seed)), trained.net, cfg)
+    kw = dict(env_config=cfg.env, num_obstacles=cfg.env.num_obstacles, episodes=16, seed=123)
+    before = rollout_episodes(jax.vmap(untrained), **kw)
+    after = rollout_episodes(jax.vmap(trained), **kw)
+    gain = after["return"].mean() - before["return"].mean()
+    print("return before", before["return"].mean(), "after", after["return"].mean())
+    assert gain > 50.0 and gain > 3 * before["return"].std() / 4

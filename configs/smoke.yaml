@@ -7,6 +7,7 @@ env:
   num_obstacles: 20
   max_obstacles: 32
   max_episode_seconds: 20.0
+  policy_substeps: 8  # 25 Hz: twice the time per decision, so the short run learns
   forest:
     min_start_goal_distance: 8.0
   lidar:

@@ -3,6 +3,10 @@
 Unlike brax's AutoResetWrapper, which replays one cached first state, every finished episode
 here draws a new forest, start, goal and heading from its own key. The step's last
 observation is kept in `info["final_obs"]` so the trainer can bootstrap truncated episodes.
+
+Drawing a world costs about as much as a step, and only a few envs finish per step, so resets
+are computed for at most `reset_slots` finished envs (gathered, reset, scattered back); a step
+where more finish falls back to resetting the whole batch. Both paths give identical states.
 """
 
 from __future__ import annotations
@@ -13,13 +17,19 @@ from brax.envs.base import State, Wrapper
 
 from jaxnav.env import NavEnv
 
+# Keys of the fresh episode's info that replace the finished one's; the rest (truncation,
+# cost, final_obs) describe the step just taken.
+_STEP_KEYS = ("truncation", "cost", "final_obs")
+
 
 class VecNavEnv(Wrapper):
     """`num_envs` copies of a NavEnv. reset(key) -> State with a leading [num_envs] axis."""
 
-    def __init__(self, env: NavEnv, num_envs: int):
+    def __init__(self, env: NavEnv, num_envs: int, reset_slots: int | None = None):
         super().__init__(env)
         self.num_envs = num_envs
+        # Episodes last hundreds of steps, so 1/16 of the batch per step is ample headroom.
+        self.reset_slots = min(num_envs, reset_slots or max(8, num_envs // 16))
 
     def reset(self, rng: jax.Array, num_obstacles: jax.Array | int | None = None) -> State:
         """Reset every env; `num_obstacles` (scalar or [num_envs]) sets the density as data."""
@@ -32,18 +42,43 @@ class VecNavEnv(Wrapper):
     def step(self, state: State, action: jax.Array) -> State:
         """Step all envs; those that finished restart in a fresh world (same density)."""
         state = jax.vmap(self.env.step)(state, action)
-        keys = jax.vmap(jax.random.split)(state.info["rng"])  # [B, 2, key]
-        fresh = jax.vmap(self.env.reset)(keys[:, 0], state.info["num_obstacles"])
+        state.info["final_obs"] = state.obs
         done = state.done.astype(bool)
+        if self.reset_slots >= self.num_envs:
+            return self._reset_all(state, done)
+        return jax.lax.cond(
+            jnp.sum(done) > self.reset_slots, self._reset_all, self._reset_some, state, done
+        )
 
-        def pick(new: jax.Array, old: jax.Array) -> jax.Array:
+    def _fresh(self, state: State, idx: jax.Array) -> tuple[tuple, jax.Array]:
+        """Fresh episodes for envs `idx`: (pipeline_state, obs, info parts), next rng."""
+        keys = jax.vmap(jax.random.split)(state.info["rng"][idx])  # [k, 2]
+        fresh = jax.vmap(self.env.reset)(keys[:, 0], state.info["num_obstacles"][idx])
+        info = {k: v for k, v in fresh.info.items() if k not in _STEP_KEYS and k != "rng"}
+        return (fresh.pipeline_state, fresh.obs, info), keys[:, 1]
+
+    def _parts(self, state: State) -> tuple:
+        info = {k: v for k, v in state.info.items() if k not in _STEP_KEYS and k != "rng"}
+        return state.pipeline_state, state.obs, info
+
+    def _assemble(self, state: State, parts: tuple, rng: jax.Array) -> State:
+        pipeline_state, obs, info = parts
+        info = {**info, "rng": rng, **{k: state.info[k] for k in _STEP_KEYS}}
+        return state.replace(pipeline_state=pipeline_state, obs=obs, info=info)
+
+    def _reset_all(self, state: State, done: jax.Array) -> State:
+        fresh, rng = self._fresh(state, jnp.arange(self.num_envs))
+
+        def pick(new, old):
             return jnp.where(done.reshape(done.shape + (1,) * (old.ndim - 1)), new, old)
 
-        info = {k: v for k, v in state.info.items() if k not in ("truncation", "cost", "final_obs")}
-        fresh_info = {k: fresh.info[k] for k in info}
-        pipeline_state, obs, info = jax.tree.map(
-            pick, (fresh.pipeline_state, fresh.obs, fresh_info), (state.pipeline_state, state.obs, info)
-        )
-        # truncation and cost describe the step just taken, not the fresh episode.
-        info.update(rng=keys[:, 1], truncation=state.info["truncation"], cost=state.info["cost"], final_obs=state.obs)
-        return state.replace(pipeline_state=pipeline_state, obs=obs, info=info)
+        parts = jax.tree.map(pick, fresh, self._parts(state))
+        return self._assemble(state, parts, pick(rng, state.info["rng"]))
+
+    def _reset_some(self, state: State, done: jax.Array) -> State:
+        idx = jnp.nonzero(done, size=self.reset_slots, fill_value=self.num_envs)[0]
+        fresh, rng = self._fresh(state, jnp.minimum(idx, self.num_envs - 1))
+        # Padding indices (num_envs) fall outside the batch and are dropped by the scatter.
+        put = lambda old, new: old.at[idx].set(new, mode="drop")  # noqa: E731
+        parts = jax.tree.map(put, self._parts(state), fresh)
+        return self._assemble(state, parts, put(state.info["rng"], rng))

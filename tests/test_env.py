@@ -200,3 +200,24 @@ def test_config_errors_name_the_field():
         EnvConfig(policy_substeps=0)
     cfg = from_dict(EnvConfig, {"max_speed": 6, "lidar": {"range": 5.0}})
     assert cfg.max_speed == 6.0 and isinstance(cfg.max_speed, float) and cfg.lidar.range == 5.0
+
+
+@pytest.mark.parametrize("slots", [1, 2])
+def test_compact_reset_equals_full_reset(slots):
+    """Resetting only the finished envs (up to `slots`, else all) gives the same states."""
+    base = NavEnv(EnvConfig(num_obstacles=20, max_obstacles=32, max_episode_seconds=0.2))
+    full, some = VecNavEnv(base, 4, reset_slots=4), VecNavEnv(base, 4, reset_slots=slots)
+    assert some.reset_slots == slots
+    s_full = s_some = jax.jit(full.reset)(jax.random.key(0))
+    # Episodes end at different steps per env: envs 0 and 1 crash into the ground early.
+    actions = jnp.array([[0.0, 0.0, -1.0], [0.0, 0.0, -1.0], [0.0, 0.0, 0.0], [1.0, 0.0, 0.0]])
+    step_full, step_some = jax.jit(full.step), jax.jit(some.step)
+    dones = 0.0
+    for _ in range(25):
+        s_full, s_some = step_full(s_full, actions), step_some(s_some, actions)
+        dones += float(s_full.done.sum())
+        for a, b in zip(jax.tree.leaves(s_full), jax.tree.leaves(s_some), strict=True):
+            a = jax.random.key_data(a) if jax.dtypes.issubdtype(a.dtype, jax.dtypes.prng_key) else a
+            b = jax.random.key_data(b) if jax.dtypes.issubdtype(b.dtype, jax.dtypes.prng_key) else b
+            np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    assert dones >= 8  # both the compact and the overflow path ran

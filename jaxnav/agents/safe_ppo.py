@@ -192,10 +192,10 @@ class Program(NamedTuple):
 
 
 def data_mesh(devices=None) -> Mesh:
-    """A 1-D mesh named 'data' over the local devices (all of them by default)."""
+    """A 1-D mesh named "data" over `devices` (default: all of them)."""
     import numpy as np
 
-    return Mesh(np.asarray(devices if devices is not None else jax.local_devices()), ("data",))
+    return Mesh(np.asarray(devices if devices is not None else jax.devices()), ("data",))
 
 
 def make_program(

@@ -12,7 +12,6 @@ in bfloat16), `flax-conv` (flax nn.Conv with feature_group_count for the depthwi
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import datetime
 
 import flax.linen as nn
@@ -103,18 +102,23 @@ def main() -> None:
         params = net.init(jax.random.key(0), jnp.zeros((1, 157)))["params"]
         n = args.batch
         obs = jax.random.uniform(jax.random.key(1), (args.minibatches, n, 157))
-        batch = dict(obs=obs, u=jnp.full((args.minibatches, n, 3), 0.4), log_prob=jnp.zeros((args.minibatches, n)),
-                     adv=jax.random.normal(jax.random.key(2), (args.minibatches, n)),
-                     cost_adv=jnp.zeros((args.minibatches, n)), target=jnp.ones((args.minibatches, n)),
-                     cost_target=jnp.zeros((args.minibatches, n)))
+        batch = dict(
+            obs=obs,
+            u=jnp.full((args.minibatches, n, 3), 0.4),
+            log_prob=jnp.zeros((args.minibatches, n)),
+            adv=jax.random.normal(jax.random.key(2), (args.minibatches, n)),
+            cost_adv=jnp.zeros((args.minibatches, n)),
+            target=jnp.ones((args.minibatches, n)),
+            cost_target=jnp.zeros((args.minibatches, n)),
+        )
 
         def forward(params, obs):
-            return net.apply({"params": params}, obs)[1].sum()
+            return net.apply({"params": params}, obs)[1].sum()  # noqa: B023  (used within the iteration)
 
         def update(params, batch):
             def mb(carry, b):
                 p, s = carry
-                g, _ = jax.grad(ppo_loss, has_aux=True)(p, net, b, jnp.asarray(0.1), cfg)
+                g, _ = jax.grad(ppo_loss, has_aux=True)(p, net, b, jnp.asarray(0.1), cfg)  # noqa: B023
                 u, s = opt.update(g, s, p)
                 return (optax.apply_updates(p, u), s), None
 
@@ -123,17 +127,30 @@ def main() -> None:
 
         fc, ft = compile_and_time(forward, (params, obs[0]), args.reps)
         uc, ut = compile_and_time(update, (params, batch), args.reps)
-        row = dict(variant=variant, params=count_params(params), fwd_compile_s=fc,
-                   fwd_samples_per_s=n / median(ft), upd_compile_s=uc,
-                   upd_samples_per_s=n * args.minibatches / median(ut))
+        row = dict(
+            variant=variant,
+            params=count_params(params),
+            fwd_compile_s=fc,
+            fwd_samples_per_s=n / median(ft),
+            upd_compile_s=uc,
+            upd_samples_per_s=n * args.minibatches / median(ut),
+        )
         if isinstance(net, _Patched):
             networks.LidarEncoder = net.original
         rows.append(row)
         print_table([row], list(row))
     print()
     print_table(rows, list(rows[0]))
-    write_json(args.json, dict(date=datetime.date.today().isoformat(), device=device_name(), versions=versions(),
-                               args=vars(args), rows=rows))
+    write_json(
+        args.json,
+        dict(
+            date=datetime.date.today().isoformat(),
+            device=device_name(),
+            versions=versions(),
+            args=vars(args),
+            rows=rows,
+        ),
+    )
 
 
 if __name__ == "__main__":

@@ -37,7 +37,7 @@ def main() -> None:
         cfg = dataclasses.replace(base, ppo=dataclasses.replace(base.ppo, num_envs=base.ppo.num_envs * mult))
         prog = build_program(cfg)
         state = jax.jit(prog.init)(jax.random.key(0))
-        fn = lambda s: prog.run(s, args.iterations)  # noqa: E731
+        fn = lambda s: prog.run(s, args.iterations)  # noqa: E731, B023
         compile_s, times = compile_and_time(fn, (state,), args.reps)
         steps = cfg.ppo.batch_size * args.iterations
         mem = jax.devices()[0].memory_stats() or {}

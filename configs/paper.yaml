@@ -15,7 +15,7 @@ ppo:
   num_minibatches: 8
   update_epochs: 4
   learning_rate: 0.0003
-  entropy_coef: 0.001
+  entropy_coef: 0.01
   safe: true
   cost_limit: 0.05
   lambda_lr: 0.05

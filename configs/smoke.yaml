@@ -1,5 +1,5 @@
-# A tiny run that finishes on a 2-core CPU in about 3 minutes and visibly learns to head for
-# the goal. Small network, sparse forest, few envs: for trying the pipeline, not for results.
+# A tiny run that finishes on a 2-core CPU in about 3 minutes and learns to reach the goal
+# (8+ m away, 20 obstacles): about 0.8 deterministic success on 32 fixed-seed episodes. Small network, sparse forest, few envs: for trying the pipeline, not for results.
 total_env_steps: 327680
 seed: 0
 chunk_iterations: 10
@@ -8,6 +8,7 @@ env:
   max_obstacles: 32
   max_episode_seconds: 20.0
   policy_substeps: 8  # 25 Hz: twice the time per decision, so the short run learns
+  vel_weight: 0.5     # the default 0.25 is per 50 Hz step: same weight per second
   forest:
     min_start_goal_distance: 8.0
   lidar:

@@ -59,8 +59,12 @@ def read_config(run_dir: Path) -> config_lib.TrainConfig:
     return config_lib.from_dict(yaml.safe_load(path.read_text()))
 
 
-def manager(run_dir: Path, keep: int = 3) -> ocp.CheckpointManager:
-    opts = ocp.CheckpointManagerOptions(max_to_keep=keep, create=True)
+def manager(run_dir: Path, keep: int = 3, keep_steps: tuple[int, ...] = ()) -> ocp.CheckpointManager:
+    """Checkpoints of a run: the latest `keep`, plus `keep_steps` (curriculum stage ends) forever."""
+    from orbax.checkpoint import checkpoint_managers as cm
+
+    policy = cm.AnyPreservationPolicy([cm.LatestN(keep), cm.CustomSteps(list(keep_steps))])
+    opts = ocp.CheckpointManagerOptions(create=True, preservation_policy=policy)
     return ocp.CheckpointManager(Path(run_dir).absolute() / CHECKPOINT_DIR, options=opts)
 
 

@@ -14,6 +14,7 @@ from jaxnav import configlib  # noqa: F401  (re-exported for the CLI)
 from jaxnav.agents.networks import NetworkConfig
 from jaxnav.agents.safe_ppo import PPOConfig
 from jaxnav.configlib import ConfigError, param, validate
+from jaxnav.curriculum import Stage, stage_iterations
 from jaxnav.env import EnvConfig
 
 __all__ = ["ConfigError", "TrainConfig", "load", "to_dict", "from_dict"]
@@ -23,16 +24,35 @@ __all__ = ["ConfigError", "TrainConfig", "load", "to_dict", "from_dict"]
 class TrainConfig:
     """One training run."""
 
-    total_env_steps: int = param(200_000_000, lo=1, doc="env steps over the whole run")
+    total_env_steps: int = param(200_000_000, lo=1, doc="env steps over the whole run (set by a curriculum)")
     seed: int = param(0, lo=0)
     chunk_iterations: int = param(20, lo=1, doc="iterations per compiled chunk between logs/checkpoints")
     keep_checkpoints: int = param(3, lo=1)
     env: EnvConfig = dataclasses.field(default_factory=EnvConfig)
     network: NetworkConfig = dataclasses.field(default_factory=NetworkConfig)
     ppo: PPOConfig = dataclasses.field(default_factory=PPOConfig)
+    # Density stages, e.g. [{num_obstacles: 100, env_steps: 1e8}, ...]; empty: one stage at
+    # env.num_obstacles. With stages, total_env_steps becomes their (chunk-rounded) sum.
+    curriculum: tuple[Stage, ...] = ()
 
     def __post_init__(self) -> None:
         validate(self)
+        if self.curriculum:
+            worst = max(s.num_obstacles for s in self.curriculum)
+            if worst > self.env.max_obstacles:
+                raise ConfigError(
+                    f"TrainConfig.curriculum asks for {worst} obstacles: must be at most env.max_obstacles="
+                    f"{self.env.max_obstacles}"
+                )
+            total = sum(self.stage_iterations) * self.ppo.batch_size
+            object.__setattr__(self, "total_env_steps", total)
+
+    @property
+    def stage_iterations(self) -> list[int]:
+        """Iterations of each curriculum stage (whole chunks); [num_iterations] without one."""
+        if not self.curriculum:
+            return [self.num_iterations]
+        return stage_iterations(self.curriculum, self.ppo.batch_size, self.chunk_iterations)
 
     @property
     def num_iterations(self) -> int:

@@ -98,7 +98,7 @@ def _coerce(tp: Any, value: Any, name: str) -> Any:
         if not isinstance(value, (list, tuple)):
             raise ConfigError(f"{name}={value!r} must be a list")
         if len(args) == 2 and args[1] is Ellipsis:
-            return tuple(_coerce(args[0], v, name) for v in value)
+            return tuple(_coerce(args[0], v, f"{name}.{i}") for i, v in enumerate(value))
         if len(args) != len(value):
             raise ConfigError(f"{name}={value!r} must have {len(args)} entries")
         return tuple(_coerce(a, v, name) for a, v in zip(args, value, strict=True))

@@ -39,9 +39,9 @@ class EnvConfig:
     max_tilt_deg: float = param(70.0, lo=1.0, hi=180.0, unit="deg", doc="above: abnormal")
     # Reward r = w_vel r_vel + w_safety r_safety + l_h r_height + l_s r_smooth + r_event.
     # Summed over a trip, r_vel is the distance flown toward the goal over dt (1,000 for 20 m at
-    # 50 Hz): weighted 0.1 it is on the scale of the +100 / -50 events, so a crash near the goal
-    # cannot outscore arriving.
-    vel_weight: float = param(0.1, lo=0.0)
+    # 50 Hz). Weighted 0.25 it is 250: it still leads the policy to the goal, while the +100 /
+    # -50 events and the cost constraint stay on its scale. Scale it with dt if you change it.
+    vel_weight: float = param(0.25, lo=0.0)
     safety_weight: float = param(1.0, lo=0.0)
     height_weight: float = param(1.0, lo=0.0, doc="lambda_h")
     smooth_weight: float = param(1.0, lo=0.0, doc="lambda_s")
@@ -69,7 +69,9 @@ class EnvConfig:
             raise ConfigError(f"EnvConfig.height_band={self.height_band}: needs z_min < z_max")
         default = forest.ForestConfig()
         f = self.forest
-        if (f.num_obstacles, f.max_obstacles) not in (
+        # A forest config that an EnvConfig already filled in (e.g. via dataclasses.replace) is
+        # refilled; one set by hand must not contradict the top-level counts.
+        if not getattr(f, "_filled_by_env", False) and (f.num_obstacles, f.max_obstacles) not in (
             (default.num_obstacles, default.max_obstacles),
             (self.num_obstacles, self.max_obstacles),
         ):
@@ -78,6 +80,7 @@ class EnvConfig:
                 "max_obstacles: set those instead"
             )
         fc = dataclasses.replace(f, num_obstacles=self.num_obstacles, max_obstacles=self.max_obstacles)
+        object.__setattr__(fc, "_filled_by_env", True)
         object.__setattr__(self, "forest", fc)
 
     @property

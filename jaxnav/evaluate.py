@@ -9,7 +9,7 @@ by a mask, so every metric counts each episode exactly once.
 from __future__ import annotations
 
 import dataclasses
-from typing import Callable
+from collections.abc import Callable
 
 import jax
 import jax.numpy as jnp
@@ -59,8 +59,125 @@ def _rollout(policy, env: NavEnv, episodes: int, seed: int) -> dict[str, jax.Arr
             alive = alive * (1.0 - nxt.done)
             return (nxt, alive, acc), None
 
-        (_, _, acc), _ = jax.lax.scan(step, (state, jnp.ones(episodes), acc0), None, length=env.config.max_episode_steps)
+        (_, _, acc), _ = jax.lax.scan(
+            step, (state, jnp.ones(episodes), acc0), None, length=env.config.max_episode_steps
+        )
         return acc
 
     keys = jax.vmap(lambda i: jax.random.fold_in(jax.random.key(seed), i))(jnp.arange(episodes))
     return run(keys)
+
+
+def wilson(successes: float, n: int, z: float = 1.96) -> tuple[float, float]:
+    """Wilson score interval of a binomial proportion."""
+    if n == 0:
+        return 0.0, 1.0
+    p = successes / n
+    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+    half = z * np.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+    return float(centre - half), float(centre + half)
+
+
+def _mean_ci(x: np.ndarray, z: float = 1.96) -> tuple[float, float]:
+    m, se = float(np.mean(x)), float(np.std(x, ddof=1) / np.sqrt(len(x))) if len(x) > 1 else 0.0
+    return m - z * se, m + z * se
+
+
+def summarize(results: dict[str, np.ndarray]) -> dict:
+    """Episode results -> the metrics table of one density, each with a 95% interval."""
+    n = len(results["return"])
+    out: dict = {"episodes": n, "ci95": {}}
+    for name, key in (
+        ("success_rate", "success"),
+        ("collision_rate", "collision"),
+        ("timeout_rate", "timeout"),
+        ("abnormal_rate", "abnormal"),
+    ):
+        k = float(np.sum(results[key]))
+        out[name] = k / n
+        out["ci95"][name] = wilson(k, n)
+    for name, key in (("average_return", "return"), ("average_episode_length", "length"), ("episode_cost", "cost")):
+        out[name] = float(np.mean(results[key]))
+        out["ci95"][name] = _mean_ci(results[key])
+    # Cost per step over all episodes (ratio of sums), interval by the delta method.
+    c, steps = results["cost"], results["length"]
+    rate = float(c.sum() / max(steps.sum(), 1.0))
+    se = float(np.std(c - rate * steps, ddof=1) / (np.mean(steps) * np.sqrt(n))) if n > 1 else 0.0
+    out["cost_rate"] = rate
+    out["ci95"]["cost_rate"] = (rate - 1.96 * se, rate + 1.96 * se)
+    return out
+
+
+COLUMNS = (
+    "success_rate",
+    "collision_rate",
+    "timeout_rate",
+    "average_return",
+    "average_episode_length",
+    "episode_cost",
+    "cost_rate",
+)
+
+
+def format_table(table: dict[str, dict]) -> str:
+    head = ["obstacles", *COLUMNS]
+    lines = ["  ".join(h.rjust(22) if i else h.rjust(9) for i, h in enumerate(head))]
+    for n, row in table.items():
+        cells = [str(n).rjust(9)]
+        for c in COLUMNS:
+            lo, hi = row["ci95"][c]
+            cells.append(f"{row[c]:.4g} [{lo:.3g}, {hi:.3g}]".rjust(22))
+        lines.append("  ".join(cells))
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    import argparse
+    import json
+    import sys
+
+    from jaxnav.checkpoint import load_policy
+    from jaxnav.configlib import ConfigError
+
+    p = argparse.ArgumentParser(
+        prog="python -m jaxnav.evaluate", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    p.add_argument("--checkpoint", required=True, help="run directory or one of its checkpoints/<iteration>")
+    p.add_argument("--obstacles", type=int, nargs="+", default=[100, 200, 300], help="densities to evaluate")
+    p.add_argument("--episodes", type=int, default=1024, help="episodes per density (fixed seeds)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the evaluation forests")
+    p.add_argument("--max-speed", type=float, help="override the env's max_speed (m/s)")
+    p.add_argument("--json", help="write the table as JSON here")
+    p.add_argument("--video", help="render one episode per density to FILE.mp4 (FILE-<obstacles>.mp4 if several)")
+    args = p.parse_args(argv)
+    try:
+        if args.episodes < 1:
+            raise ConfigError(f"--episodes={args.episodes}: must be at least 1")
+        policy = load_policy(args.checkpoint)
+        env_cfg = policy.env_config
+        if args.max_speed is not None:
+            env_cfg = dataclasses.replace(env_cfg, max_speed=args.max_speed)
+        table = {}
+        for n in args.obstacles:
+            if n < 0:
+                raise ConfigError(f"--obstacles {n}: must be at least 0")
+            table[str(n)] = summarize(rollout_episodes(jax.vmap(policy), env_cfg, n, args.episodes, args.seed))
+        print(format_table(table))
+        if args.json:
+            with open(args.json, "w") as f:
+                json.dump(table, f, indent=2)
+        if args.video:
+            from jaxnav import render
+
+            for n in args.obstacles:
+                path = args.video if len(args.obstacles) == 1 else args.video.replace(".mp4", f"-{n}.mp4")
+                render.episode_video(policy, env_cfg, n, path, seed=args.seed)
+                print(f"video: {path}")
+    except (ConfigError, FileNotFoundError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

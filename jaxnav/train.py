@@ -22,6 +22,7 @@ import time
 from pathlib import Path
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 from jaxnav import checkpoint
@@ -29,6 +30,7 @@ from jaxnav import config as config_lib
 from jaxnav.agents.networks import count_params, make_network, param_table
 from jaxnav.agents.safe_ppo import Program, data_mesh, make_program
 from jaxnav.configlib import ConfigError
+from jaxnav.curriculum import switch_stage
 from jaxnav.env import NavEnv
 from jaxnav.vec_env import VecNavEnv
 
@@ -53,9 +55,8 @@ def resolve_config_path(path: str | None) -> Path:
     if not p.exists() and (CONFIG_DIR / p.name).exists():
         return CONFIG_DIR / p.name
     if not p.exists():
-        raise ConfigError(
-            f"config file {path!r} does not exist (shipped configs: {sorted(q.name for q in CONFIG_DIR.glob('*.yaml'))})"
-        )
+        shipped = sorted(q.name for q in CONFIG_DIR.glob("*.yaml"))
+        raise ConfigError(f"config file {path!r} does not exist (shipped configs: {shipped})")
     return p
 
 
@@ -81,7 +82,8 @@ def _host_metrics(metrics: dict) -> list[dict]:
 def _no_gpu_notice(cfg: config_lib.TrainConfig, cfg_path: Path) -> None:
     hours = cfg.total_env_steps / CPU_STEPS_PER_S / 3600
     print(
-        f"No GPU found (jax backend: {jax.default_backend()}). {cfg_path.name} trains {cfg.total_env_steps:,} env steps: "
+        f"No GPU found (jax backend: {jax.default_backend()}). "
+        f"{cfg_path.name} trains {cfg.total_env_steps:,} env steps: "
         f"about {hours:,.0f} hours on a CPU at ~{CPU_STEPS_PER_S:,} steps/s, minutes on one H100.\n"
         f"For a CPU run try:  python -m jaxnav.train --config configs/smoke.yaml\n"
         f"(or pass --allow-cpu to train {cfg_path.name} here anyway)."
@@ -137,7 +139,17 @@ def train(
 
     run_dir.mkdir(parents=True, exist_ok=True)
     prog = build_program(cfg)
-    mgr = checkpoint.manager(run_dir, cfg.keep_checkpoints)
+    ends = [int(x) for x in np.cumsum(cfg.stage_iterations)]  # iteration at which each stage ends
+    mgr = checkpoint.manager(run_dir, cfg.keep_checkpoints, keep_steps=tuple(ends) if cfg.curriculum else ())
+    _, init_params = make_network(cfg.network, cfg.env.observation_size)
+    switch = jax.jit(switch_stage, donate_argnums=0)
+
+    def enter_stage(state, stage: int):
+        """Set the stage's density; from the second stage on, also a fresh actor head."""
+        fresh = init_params(jax.random.fold_in(jax.random.key(cfg.seed), 1000 + stage)) if stage else state.params
+        n = cfg.curriculum[stage].num_obstacles
+        return switch(state, fresh, jnp.asarray(n, jnp.int32), jnp.asarray(stage, jnp.int32))
+
     t0 = time.perf_counter()
     state = jax.jit(prog.init)(jax.random.key(cfg.seed))
     logger = Logger(run_dir)
@@ -151,6 +163,8 @@ def train(
             raise FileExistsError(f"{str(run_dir)!r} already holds checkpoints: pass --resume or another --run-dir")
         checkpoint.write_config(run_dir, cfg)
         logger.path.unlink(missing_ok=True)
+        if cfg.curriculum:
+            state = enter_stage(state, 0)
     total = cfg.num_iterations
     it = int(state.iteration)
     batch = cfg.ppo.batch_size
@@ -165,7 +179,11 @@ def train(
             bar.write(f"stopping early after iteration {it}: resume with --resume --run-dir {run_dir}")
             break
         chunks += 1
-        n = min(cfg.chunk_iterations, total - it)
+        stage = next(i for i, end in enumerate(ends) if it < end)
+        if cfg.curriculum and stage != int(state.stage):
+            state = enter_stage(state, stage)
+            bar.write(f"stage {stage}: {cfg.curriculum[stage].num_obstacles} obstacles, actor head re-initialised")
+        n = min(cfg.chunk_iterations, ends[stage] - it)
         if n not in compiled:
             tc = time.perf_counter()
             compiled[n] = jax.jit(prog.run, static_argnums=1, donate_argnums=0).lower(state, n).compile()
@@ -180,13 +198,13 @@ def train(
             r["env_steps"] = (it + i + 1) * batch
             r["steps_per_s"] = n * batch / dt
             r["wall_s"] = time.perf_counter() - t0
+            r["stage"] = stage
+            r["chunk_compiles"] = len(compiled)
         bad = [r["iteration"] for r in rows if not all(math.isfinite(v) for v in r.values())]
         if bad:
             good = mgr.latest_step()
-            msg = (
-                f"non-finite loss or metrics at iteration {bad[0]}: training stopped. "
-                f"Last good checkpoint: {run_dir / checkpoint.CHECKPOINT_DIR / str(good) if good is not None else 'none'}"
-            )
+            where = run_dir / checkpoint.CHECKPOINT_DIR / str(good) if good is not None else "none"
+            msg = f"non-finite loss or metrics at iteration {bad[0]}: training stopped. Last good checkpoint: {where}"
             bar.close()
             raise FloatingPointError(msg)
         state = new_state

@@ -46,9 +46,7 @@ class VecNavEnv(Wrapper):
         done = state.done.astype(bool)
         if self.reset_slots >= self.num_envs:
             return self._reset_all(state, done)
-        return jax.lax.cond(
-            jnp.sum(done) > self.reset_slots, self._reset_all, self._reset_some, state, done
-        )
+        return jax.lax.cond(jnp.sum(done) > self.reset_slots, self._reset_all, self._reset_some, state, done)
 
     def _fresh(self, state: State, idx: jax.Array) -> tuple[tuple, jax.Array]:
         """Fresh episodes for envs `idx`: (pipeline_state, obs, info parts), next rng."""

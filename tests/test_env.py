@@ -221,3 +221,14 @@ def test_compact_reset_equals_full_reset(slots):
             b = jax.random.key_data(b) if jax.dtypes.issubdtype(b.dtype, jax.dtypes.prng_key) else b
             np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
     assert dones >= 8  # both the compact and the overflow path ran
+
+
+def test_replacing_counts_refills_the_forest_config():
+    import dataclasses
+
+    from jaxnav.sim.forest import ForestConfig
+
+    cfg = dataclasses.replace(EnvConfig(num_obstacles=20, max_obstacles=32), num_obstacles=30)
+    assert (cfg.forest.num_obstacles, cfg.forest.max_obstacles) == (30, 32)
+    with pytest.raises(ConfigError, match="forest.num_obstacles"):
+        EnvConfig(num_obstacles=20, max_obstacles=32, forest=ForestConfig(num_obstacles=10, max_obstacles=32))

@@ -101,8 +101,9 @@ def test_clipped_loss_on_a_hand_computed_batch():
     assert float(aux["cost_value_loss"]) == pytest.approx(0.5 * np.mean([0.0, 1.0]))
     assert float(loss) == pytest.approx(expected_pg + 0.5 * 0.25 + 0.25 * 0.25, rel=1e-5)
     # Plain PPO: the cost advantage and critic drop out.
-    plain, aux = ppo_loss(None, net, batch, jnp.asarray(lam), PPOConfig(normalize_advantage=False, safe=False,
-                                                                          entropy_coef=0.0))
+    plain, aux = ppo_loss(
+        None, net, batch, jnp.asarray(lam), PPOConfig(normalize_advantage=False, safe=False, entropy_coef=0.0)
+    )
     ratio_a = np.minimum(ratio * np.array([1.0, -1.0]), np.clip(ratio, 0.8, 1.2) * np.array([1.0, -1.0]))
     assert float(aux["policy_loss"]) == pytest.approx(-ratio_a.mean(), rel=1e-5)
     assert float(plain) == pytest.approx(-ratio_a.mean() + 0.5 * 0.25, rel=1e-5)
@@ -146,7 +147,8 @@ TWO_DEVICES = textwrap.dedent(
         out.append((state, m))
     (s1, m1), (s2, m2) = out
     assert len(s2.env_state.obs.sharding.device_set) == 2
-    diff = max(float(np.abs(np.asarray(a) - np.asarray(b)).max()) for a, b in zip(jax.tree.leaves(s1.params), jax.tree.leaves(s2.params)))
+    pairs = zip(jax.tree.leaves(s1.params), jax.tree.leaves(s2.params))
+    diff = max(float(np.abs(np.asarray(a) - np.asarray(b)).max()) for a, b in pairs)
     print("max param diff", diff, "lambda", float(s1.lagrange), float(s2.lagrange))
     assert diff < 1e-4, diff
     assert abs(float(s1.lagrange) - float(s2.lagrange)) < 1e-6
@@ -158,6 +160,7 @@ TWO_DEVICES = textwrap.dedent(
 def test_two_devices_give_the_same_update_as_one():
     env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2", "JAX_PLATFORMS": "cpu"}
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-    r = subprocess.run([sys.executable, "-c", TWO_DEVICES], env=env, cwd=root, capture_output=True, text=True,
-                       timeout=900)
+    r = subprocess.run(
+        [sys.executable, "-c", TWO_DEVICES], env=env, cwd=root, capture_output=True, text=True, timeout=900
+    )
     assert r.returncode == 0, r.stdout + r.stderr[-3000:]

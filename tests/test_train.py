@@ -11,8 +11,14 @@ from jaxnav.configlib import ConfigError
 from jaxnav.evaluate import rollout_episodes
 from jaxnav.train import main, train
 
-TINY = ["ppo.num_envs=8", "ppo.unroll_length=8", "ppo.num_minibatches=2", "ppo.update_epochs=1",
-        "chunk_iterations=2", "total_env_steps=384"]  # 6 iterations in 3 chunks
+TINY = [
+    "ppo.num_envs=8",
+    "ppo.unroll_length=8",
+    "ppo.num_minibatches=2",
+    "ppo.update_epochs=1",
+    "chunk_iterations=2",
+    "total_env_steps=384",
+]  # 6 iterations in 3 chunks
 
 
 @pytest.fixture(scope="module")
@@ -25,8 +31,10 @@ def read_metrics(run_dir):
 
 
 def leaves_equal(a, b):
-    return all(np.array_equal(np.asarray(x), np.asarray(y)) for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b),
-                                                                            strict=True))
+    return all(
+        np.array_equal(np.asarray(x), np.asarray(y))
+        for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True)
+    )
 
 
 def test_resume_continues_bit_for_bit(tmp_path, tiny_cfg):
@@ -127,7 +135,7 @@ def test_cli_without_gpu_points_to_smoke(capsys):
 
 
 def test_smoke_training_improves_return_on_fixed_seeds(tmp_path):
-    cfg = C.load("configs/smoke.yaml", ["total_env_steps=122880"])  # 60 iterations
+    cfg = C.load("configs/smoke.yaml")
     train(cfg, tmp_path / "smoke", quiet=True)
     trained = checkpoint.load_policy(tmp_path / "smoke")
     from jaxnav.agents.networks import make_network
@@ -139,4 +147,4 @@ def test_smoke_training_improves_return_on_fixed_seeds(tmp_path):
     after = rollout_episodes(jax.vmap(trained), **kw)
     gain = after["return"].mean() - before["return"].mean()
     print("return before", before["return"].mean(), "after", after["return"].mean())
-    assert gain > 50.0 and gain > 3 * before["return"].std() / 4
+    assert gain > 100.0 and after["success"].mean() >= 0.4

@@ -42,7 +42,7 @@ class PPOConfig:
     clip_eps: float = param(0.2, lo=0.0, lo_open=True)
     value_coef: float = param(0.5, lo=0.0)
     cost_value_coef: float = param(0.5, lo=0.0)
-    entropy_coef: float = param(0.001, lo=0.0)
+    entropy_coef: float = param(0.01, lo=0.0, doc="0.001 let the Beta collapse to a constant action")
     max_grad_norm: float = param(0.5, lo=0.0, lo_open=True)
     reward_scale: float = param(0.1, lo=0.0, lo_open=True, doc="rewards are scaled before GAE")
     normalize_advantage: bool = param(True)
@@ -205,13 +205,11 @@ def make_program(
     init_params: Callable[[jax.Array], Any],
     num_iterations: int,
     mesh: Mesh | None = None,
-    num_obstacles: Callable[[jax.Array], jax.Array] | None = None,
 ) -> Program:
     """Build init / iterate / run / train for `num_iterations` iterations.
 
     Envs and the rollout batch are split over `mesh` (default: every local device); params,
     optimiser state and lambda are replicated, so gradient and cost means are global.
-    `num_obstacles(iteration)` may set the density as data (a curriculum); default: the env's.
     """
     mesh = mesh or data_mesh()
     n_dev = mesh.devices.size
@@ -232,8 +230,7 @@ def make_program(
     def init(key: jax.Array) -> TrainState:
         k_param, k_env, k_run = jax.random.split(key, 3)
         params = init_params(k_param)
-        density = num_obstacles(jnp.zeros((), jnp.int32)) if num_obstacles else None
-        env_state = shard(env.reset(k_env, density))
+        env_state = shard(env.reset(k_env))
         zeros = jnp.zeros(cfg.num_envs)
         return TrainState(
             params=params,
@@ -315,12 +312,7 @@ def make_program(
 
     def iterate(state: TrainState) -> tuple[TrainState, dict]:
         rng, k_roll, k_upd = jax.random.split(state.rng, 3)
-        env_state = state.env_state
-        if num_obstacles is not None:
-            info = dict(env_state.info)
-            info["num_obstacles"] = jnp.broadcast_to(num_obstacles(state.iteration), (cfg.num_envs,)).astype(jnp.int32)
-            env_state = env_state.replace(info=info)
-        env_state, episode, sums, traj = rollout(state.params, env_state, state.episode, k_roll)
+        env_state, episode, sums, traj = rollout(state.params, state.env_state, state.episode, k_roll)
         adv, target = compute_gae(
             traj.reward, traj.value, traj.next_value, traj.terminated, traj.done, cfg.gamma, cfg.gae_lambda
         )

@@ -1,0 +1,175 @@
+"""Pictures of episodes: an MP4 from a chase camera with the LiDAR beams drawn (MuJoCo's
+offscreen renderer: EGL on a GPU, OSMesa on a CPU via MUJOCO_GL), a top-down plot of
+trajectories over the forest, and learning curves of a run.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from jaxnav.env import EnvConfig, NavEnv
+from jaxnav.sim import forest, lidar, quadrotor
+from jaxnav.sim.math import quat_to_mat
+
+
+def record_episode(policy, env_config: EnvConfig, num_obstacles: int, seed: int = 0, index: int = 0) -> dict:
+    """Fly evaluation episode `index` of `seed` (as `evaluate.rollout_episodes` draws it)."""
+    cfg = dataclasses.replace(
+        env_config, num_obstacles=num_obstacles, max_obstacles=max(num_obstacles, env_config.max_obstacles)
+    )
+    env = NavEnv(cfg)
+    step, act = jax.jit(env.step), jax.jit(policy)
+    state = jax.jit(env.reset)(jax.random.fold_in(jax.random.key(seed), index))
+    qpos = [np.asarray(state.pipeline_state.qpos)]
+    for _ in range(cfg.max_episode_steps):
+        state = step(state, act(state.obs))
+        qpos.append(np.asarray(state.pipeline_state.qpos))
+        if float(state.done):
+            break
+    world = jax.tree.map(np.asarray, state.info["forest"])
+    outcome = next((k for k in ("success", "collision", "abnormal", "timeout") if float(state.metrics[k])), "running")
+    return {"forest": world, "qpos": np.stack(qpos), "outcome": outcome, "config": cfg}
+
+
+def _beam_segments(world, qpos: np.ndarray, cfg: EnvConfig) -> tuple[np.ndarray, np.ndarray]:
+    pos, quat = qpos[:3], qpos[3:7]
+    d = np.asarray(lidar.scan(jax.tree.map(jax.numpy.asarray, world), pos, quat, cfg.lidar)).reshape(-1)
+    dirs = np.asarray(lidar.beam_directions(cfg.lidar)).reshape(-1, 3) @ np.asarray(quat_to_mat(quat)).T
+    return np.broadcast_to(pos, dirs.shape), pos + dirs * d[:, None], d < cfg.lidar.range
+
+
+def episode_video(
+    policy,
+    env_config: EnvConfig,
+    num_obstacles: int,
+    path: str,
+    seed: int = 0,
+    index: int = 0,
+    width: int = 640,
+    height: int = 360,
+    every: int = 2,
+) -> dict:
+    """Render one episode to `path` (MP4) from the chase camera, hits in red, misses in grey."""
+    os.environ.setdefault("MUJOCO_GL", "egl" if jax.default_backend() == "gpu" else "osmesa")
+    import imageio
+    import mujoco
+
+    ep = record_episode(policy, env_config, num_obstacles, seed, index)
+    cfg = ep["config"]
+    xml = forest.to_mjcf(ep["forest"], drone_xml=quadrotor.body_xml(cfg.quadrotor))
+    model = mujoco.MjModel.from_xml_string(xml)
+    data = mujoco.MjData(model)
+    fps = int(round(1.0 / (cfg.dt * every)))
+    with (
+        mujoco.Renderer(model, height, width) as renderer,
+        imageio.get_writer(path, fps=fps, macro_block_size=8) as out,
+    ):
+        for q in ep["qpos"][::every]:
+            data.qpos[:7] = q
+            mujoco.mj_forward(model, data)
+            renderer.update_scene(data, camera="chase")
+            starts, ends, hit = _beam_segments(ep["forest"], q, cfg)
+            scene = renderer.scene
+            for a, b, h in zip(starts, ends, hit, strict=True):
+                if scene.ngeom >= scene.maxgeom:
+                    break
+                g = scene.geoms[scene.ngeom]
+                rgba = np.array([1, 0.1, 0.1, 0.9] if h else [0.7, 0.7, 0.7, 0.25], np.float32)
+                mujoco.mjv_initGeom(g, mujoco.mjtGeom.mjGEOM_LINE, np.zeros(3), np.zeros(3), np.zeros(9), rgba)
+                mujoco.mjv_connector(g, mujoco.mjtGeom.mjGEOM_LINE, 2.0, a, b)
+                scene.ngeom += 1
+            out.append_data(renderer.render())
+    return ep
+
+
+def render_frame(
+    policy, env_config: EnvConfig, num_obstacles: int, seed: int = 0, width: int = 320, height: int = 180
+) -> np.ndarray:
+    """The first frame of an episode, [height, width, 3] uint8 (for tests and thumbnails)."""
+    os.environ.setdefault("MUJOCO_GL", "egl" if jax.default_backend() == "gpu" else "osmesa")
+    import mujoco
+
+    ep = record_episode(policy, env_config, num_obstacles, seed)
+    cfg = ep["config"]
+    model = mujoco.MjModel.from_xml_string(forest.to_mjcf(ep["forest"], drone_xml=quadrotor.body_xml(cfg.quadrotor)))
+    data = mujoco.MjData(model)
+    data.qpos[:7] = ep["qpos"][0]
+    mujoco.mj_forward(model, data)
+    with mujoco.Renderer(model, height, width) as renderer:
+        renderer.update_scene(data, camera="chase")
+        return renderer.render()
+
+
+OUTCOME_COLOURS = {"success": "tab:green", "collision": "tab:red", "abnormal": "tab:orange", "timeout": "tab:blue"}
+
+
+def top_down(episodes: list[dict], path: str, title: str = "") -> None:
+    """One panel per episode: its forest, start (dot), goal (star), path coloured by outcome."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    cols = min(len(episodes), 3)
+    rows = -(-len(episodes) // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(4 * cols, 4 * rows), squeeze=False)
+    half = episodes[0]["config"].forest.arena_half_size
+    for ax, ep in zip(axes.flat, episodes, strict=False):
+        w = ep["forest"]
+        for xy, r, a in zip(w.xy, w.radius, w.active, strict=True):
+            if a:
+                ax.add_patch(plt.Circle(xy, r, color="saddlebrown", alpha=0.6, lw=0))
+        q = ep["qpos"]
+        ax.plot(q[:, 0], q[:, 1], color=OUTCOME_COLOURS.get(ep["outcome"], "k"), lw=1.5)
+        ax.plot(*w.start[:2], "o", color="tab:blue", ms=5)
+        ax.plot(*w.goal[:2], "*", color="tab:green", ms=11)
+        ax.set(xlim=(-half, half), ylim=(-half, half), aspect="equal", title=ep["outcome"])
+        ax.tick_params(labelsize=7)
+    for ax in list(axes.flat)[len(episodes) :]:
+        ax.axis("off")
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def learning_curves(run_dir: str | Path, path: str | Path | None = None) -> Path:
+    """Return, success, cost and lambda against env steps, stage switches marked."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    run_dir = Path(run_dir)
+    rows = [json.loads(x) for x in (run_dir / "metrics.jsonl").read_text().splitlines() if x]
+    steps = np.array([r["env_steps"] for r in rows])
+    fig, axes = plt.subplots(2, 2, figsize=(10, 6), sharex=True)
+    for ax, (key, label) in zip(
+        axes.flat,
+        (
+            ("episode_return", "episode return"),
+            ("success_rate", "success rate"),
+            ("mean_step_cost", "cost per step"),
+            ("lagrange", "lambda"),
+        ),
+        strict=True,
+    ):
+        ax.plot(steps, [r[key] for r in rows], lw=1)
+        ax.set_ylabel(label)
+        for a, b in zip(rows, rows[1:], strict=False):
+            if b.get("stage", 0) != a.get("stage", 0):
+                ax.axvline(a["env_steps"], color="grey", ls="--", lw=0.8)
+    for ax in axes[1]:
+        ax.set_xlabel("env steps")
+    fig.tight_layout()
+    path = Path(path or run_dir / "learning_curves.png")
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

@@ -1,0 +1,68 @@
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxnav import checkpoint
+from jaxnav import config as C
+from jaxnav.agents.networks import ACTOR_OUTPUT_LAYER, make_network
+from jaxnav.configlib import ConfigError
+from jaxnav.curriculum import switch_stage
+from jaxnav.train import build_program, train
+
+TINY = ["ppo.num_envs=8", "ppo.unroll_length=8", "ppo.num_minibatches=2", "ppo.update_epochs=1",
+        "chunk_iterations=2"]
+STAGES = "curriculum=[{num_obstacles: 5, env_steps: 256}, {num_obstacles: 20, env_steps: 256}]"
+
+
+def test_stage_switch_reinitialises_exactly_the_actor_output_layer():
+    cfg = C.load("configs/smoke.yaml", TINY)
+    prog = build_program(cfg)
+    state = jax.jit(prog.init)(jax.random.key(0))
+    state, _ = jax.jit(prog.iterate)(state)  # non-zero Adam moments everywhere
+    _, init = make_network(cfg.network)
+    fresh = init(jax.random.key(99))
+    new = jax.jit(switch_stage)(state, fresh, jnp.asarray(17), jnp.asarray(1))
+    for name in state.params:
+        same = all(np.array_equal(a, b) for a, b in zip(jax.tree.leaves(state.params[name]),
+                                                        jax.tree.leaves(new.params[name]), strict=True))
+        if name == ACTOR_OUTPUT_LAYER:
+            assert not same
+            assert all(np.array_equal(a, b) for a, b in zip(jax.tree.leaves(fresh[name]),
+                                                            jax.tree.leaves(new.params[name]), strict=True))
+        else:
+            assert same, name  # encoder, trunk, critics bit-identical
+    # Adam moments: zero for the new head, untouched elsewhere.
+    adam_old, adam_new = state.opt_state[1][0], new.opt_state[1][0]
+    for moment in ("mu", "nu"):
+        old_m, new_m = getattr(adam_old, moment), getattr(adam_new, moment)
+        assert float(jnp.abs(old_m[ACTOR_OUTPUT_LAYER]["kernel"]).sum()) > 0
+        assert float(jnp.abs(new_m[ACTOR_OUTPUT_LAYER]["kernel"]).sum()) == 0
+        np.testing.assert_array_equal(old_m["encoder"]["embed"]["kernel"], new_m["encoder"]["embed"]["kernel"])
+    np.testing.assert_array_equal(new.env_state.info["num_obstacles"], 17)
+    assert int(new.stage) == 1 and float(new.lagrange) == float(state.lagrange)
+
+
+def test_curriculum_run_switches_density_without_recompiling_and_keeps_stage_checkpoints(tmp_path):
+    cfg = C.load("configs/smoke.yaml", [*TINY, STAGES])
+    assert cfg.stage_iterations == [4, 4] and cfg.total_env_steps == 8 * cfg.ppo.batch_size
+    train(cfg, tmp_path / "run", quiet=True)
+    rows = [json.loads(line) for line in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
+    assert [r["stage"] for r in rows] == [0, 0, 0, 0, 1, 1, 1, 1]
+    assert {r["num_obstacles"] for r in rows[:4]} == {5.0} and {r["num_obstacles"] for r in rows[4:]} == {20.0}
+    # One compiled chunk served both stages (an AOT executable cannot silently recompile).
+    assert {r["chunk_compiles"] for r in rows} == {1}
+    steps = checkpoint.manager(tmp_path / "run").all_steps()
+    assert 4 in steps and 8 in steps  # each stage's final checkpoint
+    stage0 = checkpoint.load_policy(tmp_path / "run" / "checkpoints" / "4")
+    final = checkpoint.load_policy(tmp_path / "run")
+    assert not np.array_equal(stage0.params[ACTOR_OUTPUT_LAYER]["kernel"], final.params[ACTOR_OUTPUT_LAYER]["kernel"])
+
+
+def test_curriculum_density_above_slots_is_rejected():
+    with pytest.raises(ConfigError, match="max_obstacles"):
+        C.load("configs/smoke.yaml", ["curriculum=[{num_obstacles: 100, env_steps: 256}]"])
+    with pytest.raises(ConfigError, match="curriculum.0.num_obstacl"):
+        C.load("configs/smoke.yaml", ["curriculum=[{num_obstacl: 10, env_steps: 256}]"])

@@ -1,6 +1,6 @@
-# The paper's full model (Table I, "Ours"): DSC encoder, PPO-Lagrangian, 300-obstacle forest.
-# Default of `python -m jaxnav.train`. Sized for one H100.
-total_env_steps: 300000000
+# The paper's full model (Table I, "Ours (Full)"): DSC encoder, PPO-Lagrangian and the
+# 100 -> 200 -> 300 obstacle curriculum. Default of `python -m jaxnav.train`. Sized for one H100.
+# With a curriculum the run length is the sum of the stages (total_env_steps is derived).
 seed: 0
 chunk_iterations: 50
 env:
@@ -19,3 +19,7 @@ ppo:
   safe: true
   cost_limit: 0.05
   lambda_lr: 0.05
+curriculum:
+  - {num_obstacles: 100, env_steps: 100000000}
+  - {num_obstacles: 200, env_steps: 100000000}
+  - {num_obstacles: 300, env_steps: 100000000}

@@ -38,7 +38,7 @@ CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"
 DEFAULT_CONFIG = CONFIG_DIR / "paper.yaml"
 # Measured on the 2-core CI CPU with configs/smoke.yaml (benchmarks/RESULTS.md): the basis of
 # the duration estimate printed when no GPU is present.
-CPU_STEPS_PER_S = 2_000
+CPU_STEPS_PER_S = 1_900
 
 
 def build_program(cfg: config_lib.TrainConfig, mesh=None) -> Program:

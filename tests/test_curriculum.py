@@ -66,3 +66,14 @@ def test_curriculum_density_above_slots_is_rejected():
         C.load("configs/smoke.yaml", ["curriculum=[{num_obstacles: 100, env_steps: 256}]"])
     with pytest.raises(ConfigError, match="curriculum.0.num_obstacl"):
         C.load("configs/smoke.yaml", ["curriculum=[{num_obstacl: 10, env_steps: 256}]"])
+
+
+@pytest.mark.parametrize(
+    "name, dsc, safe, stages",
+    [("paper", True, True, [100, 200, 300]), ("vanilla_ppo", False, False, []), ("ppo_dsc", True, False, []),
+     ("ppo_dsc_safe", True, True, [])],
+)
+def test_ablation_configs_are_flags_of_one_implementation(name, dsc, safe, stages):
+    cfg = C.load(f"configs/{name}.yaml")
+    assert cfg.network.dsc is dsc and cfg.ppo.safe is safe
+    assert [s.num_obstacles for s in cfg.curriculum] == stages

@@ -1,4 +1,13 @@
 import os
+import tempfile
 
 os.environ.setdefault("XLA_PYTHON_CLIENT_PREALLOCATE", "false")
 os.environ.setdefault("MUJOCO_GL", "osmesa")
+
+import jax  # noqa: E402
+
+# Many tests build the same small programs: a persistent compilation cache shared by the
+# session compiles each once (the CPU suite is compile-bound).
+jax.config.update("jax_compilation_cache_dir", os.environ.get("JAXNAV_TEST_CACHE", tempfile.mkdtemp(prefix="jaxcc-")))
+jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)

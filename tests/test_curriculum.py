@@ -12,8 +12,7 @@ from jaxnav.configlib import ConfigError
 from jaxnav.curriculum import switch_stage
 from jaxnav.train import build_program, train
 
-TINY = ["ppo.num_envs=8", "ppo.unroll_length=8", "ppo.num_minibatches=2", "ppo.update_epochs=1",
-        "chunk_iterations=2"]
+TINY = ["ppo.num_envs=8", "ppo.unroll_length=8", "ppo.num_minibatches=2", "ppo.update_epochs=1", "chunk_iterations=2"]
 STAGES = "curriculum=[{num_obstacles: 5, env_steps: 256}, {num_obstacles: 20, env_steps: 256}]"
 
 
@@ -26,12 +25,16 @@ def test_stage_switch_reinitialises_exactly_the_actor_output_layer():
     fresh = init(jax.random.key(99))
     new = jax.jit(switch_stage)(state, fresh, jnp.asarray(17), jnp.asarray(1))
     for name in state.params:
-        same = all(np.array_equal(a, b) for a, b in zip(jax.tree.leaves(state.params[name]),
-                                                        jax.tree.leaves(new.params[name]), strict=True))
+        same = all(
+            np.array_equal(a, b)
+            for a, b in zip(jax.tree.leaves(state.params[name]), jax.tree.leaves(new.params[name]), strict=True)
+        )
         if name == ACTOR_OUTPUT_LAYER:
             assert not same
-            assert all(np.array_equal(a, b) for a, b in zip(jax.tree.leaves(fresh[name]),
-                                                            jax.tree.leaves(new.params[name]), strict=True))
+            assert all(
+                np.array_equal(a, b)
+                for a, b in zip(jax.tree.leaves(fresh[name]), jax.tree.leaves(new.params[name]), strict=True)
+            )
         else:
             assert same, name  # encoder, trunk, critics bit-identical
     # Adam moments: zero for the new head, untouched elsewhere.
@@ -70,8 +73,12 @@ def test_curriculum_density_above_slots_is_rejected():
 
 @pytest.mark.parametrize(
     "name, dsc, safe, stages",
-    [("paper", True, True, [100, 200, 300]), ("vanilla_ppo", False, False, []), ("ppo_dsc", True, False, []),
-     ("ppo_dsc_safe", True, True, [])],
+    [
+        ("paper", True, True, [100, 200, 300]),
+        ("vanilla_ppo", False, False, []),
+        ("ppo_dsc", True, False, []),
+        ("ppo_dsc_safe", True, True, []),
+    ],
 )
 def test_ablation_configs_are_flags_of_one_implementation(name, dsc, safe, stages):
     cfg = C.load(f"configs/{name}.yaml")

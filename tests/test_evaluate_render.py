@@ -13,8 +13,15 @@ from jaxnav.env import NavEnv
 from jaxnav.evaluate import COLUMNS, main, rollout_episodes, summarize, wilson
 from jaxnav.train import train
 
-TINY = ["ppo.num_envs=8", "ppo.unroll_length=8", "ppo.num_minibatches=2", "ppo.update_epochs=1",
-        "chunk_iterations=1", "total_env_steps=64", "env.max_episode_seconds=1.0"]
+TINY = [
+    "ppo.num_envs=8",
+    "ppo.unroll_length=8",
+    "ppo.num_minibatches=2",
+    "ppo.update_epochs=1",
+    "chunk_iterations=1",
+    "total_env_steps=64",
+    "env.max_episode_seconds=1.0",
+]
 
 
 @pytest.fixture(scope="module")
@@ -50,9 +57,15 @@ def test_evaluation_matches_a_plain_python_loop(policy):
 def test_summary_fields_and_wilson_interval():
     lo, hi = wilson(90, 100)
     assert lo == pytest.approx(0.8256, abs=1e-3) and hi == pytest.approx(0.9448, abs=1e-3)
-    r = {"return": np.array([1.0, 3.0]), "cost": np.array([0.0, 2.0]), "length": np.array([10.0, 30.0]),
-         "success": np.array([1.0, 0.0]), "collision": np.array([0.0, 1.0]), "abnormal": np.zeros(2),
-         "timeout": np.zeros(2)}
+    r = {
+        "return": np.array([1.0, 3.0]),
+        "cost": np.array([0.0, 2.0]),
+        "length": np.array([10.0, 30.0]),
+        "success": np.array([1.0, 0.0]),
+        "collision": np.array([0.0, 1.0]),
+        "abnormal": np.zeros(2),
+        "timeout": np.zeros(2),
+    }
     s = summarize(r)
     assert s["success_rate"] == 0.5 and s["average_return"] == 2.0 and s["cost_rate"] == pytest.approx(2 / 40)
     assert set(COLUMNS) <= set(s) and set(COLUMNS) <= set(s["ci95"]) and s["episodes"] == 2
@@ -62,13 +75,24 @@ def test_evaluate_cli_writes_every_field(tmp_path, capsys):
     cfg = C.load("configs/smoke.yaml", TINY)
     train(cfg, tmp_path / "run", quiet=True)
     out = tmp_path / "eval.json"
-    assert main(["--checkpoint", str(tmp_path / "run"), "--obstacles", "5", "20", "--episodes", "4",
-                 "--json", str(out)]) == 0
+    assert (
+        main(["--checkpoint", str(tmp_path / "run"), "--obstacles", "5", "20", "--episodes", "4", "--json", str(out)])
+        == 0
+    )
     table = json.loads(out.read_text())
     assert set(table) == {"5", "20"}
     for row in table.values():
-        for key in ("success_rate", "collision_rate", "timeout_rate", "average_return", "average_episode_length",
-                    "episode_cost", "cost_rate", "episodes", "ci95"):
+        for key in (
+            "success_rate",
+            "collision_rate",
+            "timeout_rate",
+            "average_return",
+            "average_episode_length",
+            "episode_cost",
+            "cost_rate",
+            "episodes",
+            "ci95",
+        ):
             assert key in row
         assert row["episodes"] == 4 and set(COLUMNS) <= set(row["ci95"])
     assert "success_rate" in capsys.readouterr().out
@@ -81,9 +105,14 @@ def test_rendered_frame_is_not_blank(policy):
     assert frame.std() > 10 and len(np.unique(frame.reshape(-1, 3), axis=0)) > 50
 
 
+@pytest.mark.slow
 def test_video_and_plots_are_written(policy, tmp_path):
     ep = render.episode_video(policy, policy.env_config, 20, str(tmp_path / "ep.mp4"), every=5)
-    assert (tmp_path / "ep.mp4").stat().st_size > 1000 and ep["outcome"] in ("success", "collision", "abnormal",
-                                                                            "timeout")
+    assert (tmp_path / "ep.mp4").stat().st_size > 1000 and ep["outcome"] in (
+        "success",
+        "collision",
+        "abnormal",
+        "timeout",
+    )
     render.top_down([ep], str(tmp_path / "top.png"))
     assert (tmp_path / "top.png").stat().st_size > 1000

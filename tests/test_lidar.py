@@ -43,7 +43,7 @@ def test_beam_directions():
     np.testing.assert_allclose(np.rad2deg(np.arcsin(dirs[0, :, 2])), [-30, -10, 0, 10], atol=1e-4)
 
 
-@pytest.mark.parametrize("seed", [0, 1, 2])
+@pytest.mark.parametrize("seed", [0, pytest.param(1, marks=pytest.mark.slow), pytest.param(2, marks=pytest.mark.slow)])
 def test_lidar_matches_mj_ray(seed):
     rng = np.random.default_rng(seed)
     f = forest.sample(jax.random.key(seed), forest.ForestConfig(num_obstacles=300))

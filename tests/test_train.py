@@ -26,6 +26,21 @@ def tiny_cfg():
     return C.load("configs/smoke.yaml", TINY)
 
 
+@pytest.fixture(scope="module")
+def one_chunk_run(tmp_path_factory, tiny_cfg):
+    """A run stopped after its first chunk (iteration 2); tests copy it before changing it."""
+    path = tmp_path_factory.mktemp("runs") / "one_chunk"
+    train(tiny_cfg, path, quiet=True, max_chunks=1)
+    return path
+
+
+def copy_run(src, dst):
+    import shutil
+
+    shutil.copytree(src, dst)
+    return dst
+
+
 def read_metrics(run_dir):
     return [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
 
@@ -37,9 +52,9 @@ def leaves_equal(a, b):
     )
 
 
-def test_resume_continues_bit_for_bit(tmp_path, tiny_cfg):
+def test_resume_continues_bit_for_bit(tmp_path, tiny_cfg, one_chunk_run):
     train(tiny_cfg, tmp_path / "a", quiet=True)
-    train(tiny_cfg, tmp_path / "b", quiet=True, max_chunks=1)
+    copy_run(one_chunk_run, tmp_path / "b")
     assert checkpoint.manager(tmp_path / "b").latest_step() == 2
     train(tiny_cfg, tmp_path / "b", resume=True, quiet=True)
     pa, pb = (checkpoint.load_policy(tmp_path / d) for d in ("a", "b"))
@@ -60,9 +75,8 @@ def test_resume_continues_bit_for_bit(tmp_path, tiny_cfg):
     assert state.env_state.obs.shape == (8, 157)
 
 
-def test_load_policy_is_jittable_and_vmappable(tmp_path, tiny_cfg):
-    train(tiny_cfg, tmp_path / "r", quiet=True, max_chunks=1)
-    policy = checkpoint.load_policy(tmp_path / "r")
+def test_load_policy_is_jittable_and_vmappable(tiny_cfg, one_chunk_run):
+    policy = checkpoint.load_policy(one_chunk_run)
     assert policy.env_config == tiny_cfg.env and policy.config == tiny_cfg
     obs = jax.random.uniform(jax.random.key(0), (5, 157))
     a = jax.jit(policy)(obs[0])
@@ -73,11 +87,11 @@ def test_load_policy_is_jittable_and_vmappable(tmp_path, tiny_cfg):
     sampled = jax.jit(policy)(obs, jax.random.key(3))
     assert sampled.shape == (5, 3) and not np.allclose(sampled, batched)
     # One checkpoint folder loads too.
-    checkpoint.load_policy(tmp_path / "r" / "checkpoints" / "2")
+    checkpoint.load_policy(one_chunk_run / "checkpoints" / "2")
 
 
-def test_load_policy_rejects_other_configs_and_missing_paths(tmp_path, tiny_cfg):
-    train(tiny_cfg, tmp_path / "r", quiet=True, max_chunks=1)
+def test_load_policy_rejects_other_configs_and_missing_paths(tmp_path, tiny_cfg, one_chunk_run):
+    copy_run(one_chunk_run, tmp_path / "r")
     other = C.load("configs/smoke.yaml", [*TINY, "network.trunk=[32]"])
     with pytest.raises(ConfigError, match="network.trunk"):
         checkpoint.load_policy(tmp_path / "r", expect=other)
@@ -89,8 +103,8 @@ def test_load_policy_rejects_other_configs_and_missing_paths(tmp_path, tiny_cfg)
         checkpoint.load_policy(tmp_path / "r")
 
 
-def test_nan_stops_training_and_keeps_the_last_good_checkpoint(tmp_path, tiny_cfg, monkeypatch, capsys):
-    train(tiny_cfg, tmp_path / "r", quiet=True, max_chunks=1)
+def test_nan_stops_training_and_keeps_the_last_good_checkpoint(tmp_path, one_chunk_run, monkeypatch, capsys):
+    copy_run(one_chunk_run, tmp_path / "r")
     from jaxnav.agents import safe_ppo
 
     real = safe_ppo.ppo_loss

@@ -32,11 +32,14 @@ def rollout_episodes(
     policy: obs [E, 157] -> action [E, 3] in [-1, 1], traceable by jax. Episode i's world is
     drawn from `jax.random.fold_in(jax.random.key(seed), i)`, the same for every policy.
     """
-    cfg = dataclasses.replace(env_config, num_obstacles=min(num_obstacles, env_config.max_obstacles))
-    if num_obstacles > env_config.max_obstacles:
-        cfg = dataclasses.replace(env_config, num_obstacles=num_obstacles, max_obstacles=num_obstacles)
-    env = NavEnv(cfg)
+    env = NavEnv(evaluation_config(env_config, num_obstacles))
     return jax.tree.map(np.asarray, _rollout(policy, env, episodes, seed))
+
+
+def evaluation_config(env_config: EnvConfig, num_obstacles: int) -> EnvConfig:
+    """The env of an evaluation at `num_obstacles`: exactly that many slots, so a seed draws the
+    same forests whatever slot count the policy was trained with."""
+    return dataclasses.replace(env_config, num_obstacles=num_obstacles, max_obstacles=max(num_obstacles, 1))
 
 
 def _rollout(policy, env: NavEnv, episodes: int, seed: int) -> dict[str, jax.Array]:

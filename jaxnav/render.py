@@ -5,7 +5,6 @@ trajectories over the forest, and learning curves of a run.
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import os
 from pathlib import Path
@@ -20,9 +19,9 @@ from jaxnav.sim.math import quat_to_mat
 
 def record_episode(policy, env_config: EnvConfig, num_obstacles: int, seed: int = 0, index: int = 0) -> dict:
     """Fly evaluation episode `index` of `seed` (as `evaluate.rollout_episodes` draws it)."""
-    cfg = dataclasses.replace(
-        env_config, num_obstacles=num_obstacles, max_obstacles=max(num_obstacles, env_config.max_obstacles)
-    )
+    from jaxnav.evaluate import evaluation_config  # the same worlds as the evaluation
+
+    cfg = evaluation_config(env_config, num_obstacles)
     env = NavEnv(cfg)
     step, act = jax.jit(env.step), jax.jit(policy)
     state = jax.jit(env.reset)(jax.random.fold_in(jax.random.key(seed), index))

@@ -10,7 +10,7 @@ from jaxnav import render
 from jaxnav.agents.networks import make_network
 from jaxnav.checkpoint import Policy
 from jaxnav.env import NavEnv
-from jaxnav.evaluate import COLUMNS, main, rollout_episodes, summarize, wilson
+from jaxnav.evaluate import COLUMNS, evaluation_config, main, rollout_episodes, summarize, wilson
 from jaxnav.train import train
 
 TINY = [
@@ -35,8 +35,8 @@ def policy():
 
 
 def test_evaluation_matches_a_plain_python_loop(policy):
-    cfg = policy.env_config
-    res = rollout_episodes(jax.vmap(policy), cfg, 20, episodes=3, seed=7)
+    cfg = evaluation_config(policy.env_config, 20)
+    res = rollout_episodes(jax.vmap(policy), policy.env_config, 20, episodes=3, seed=7)
     env = NavEnv(cfg)
     step, act = jax.jit(env.step), jax.jit(policy)
     for i in range(3):

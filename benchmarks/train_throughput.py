@@ -21,6 +21,23 @@ from jaxnav.agents.networks import count_params
 from jaxnav.train import build_program
 
 
+def measure(cfg: config_lib.TrainConfig, iterations: int, reps: int) -> dict:
+    """Compile time, steps/s (median of `reps` calls of `iterations` iterations), peak memory."""
+    prog = build_program(cfg)
+    state = jax.jit(prog.init)(jax.random.key(0))
+    compile_s, times = compile_and_time(lambda s: prog.run(s, iterations), (state,), reps)
+    mem = jax.devices()[0].memory_stats() or {}
+    return dict(
+        num_envs=cfg.ppo.num_envs,
+        unroll=cfg.ppo.unroll_length,
+        params=count_params(state.params),
+        compile_s=compile_s,
+        steps_per_s=cfg.ppo.batch_size * iterations / median(times),
+        peak_mem_gb=mem.get("peak_bytes_in_use", 0) / 2**30,
+        times_s=times,
+    )
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--config", default="configs/paper.yaml")
@@ -35,23 +52,10 @@ def main() -> None:
     rows = []
     for mult in args.env_multipliers:
         cfg = dataclasses.replace(base, ppo=dataclasses.replace(base.ppo, num_envs=base.ppo.num_envs * mult))
-        prog = build_program(cfg)
-        state = jax.jit(prog.init)(jax.random.key(0))
-        fn = lambda s: prog.run(s, args.iterations)  # noqa: E731, B023
-        compile_s, times = compile_and_time(fn, (state,), args.reps)
-        steps = cfg.ppo.batch_size * args.iterations
-        mem = jax.devices()[0].memory_stats() or {}
-        row = dict(
-            num_envs=cfg.ppo.num_envs,
-            unroll=cfg.ppo.unroll_length,
-            params=count_params(state.params),
-            compile_s=compile_s,
-            steps_per_s=steps / median(times),
-            peak_mem_gb=mem.get("peak_bytes_in_use", 0) / 2**30,
-            times_s=times,
-        )
-        rows.append(row)
-        print_table([row], ["num_envs", "unroll", "params", "compile_s", "steps_per_s", "peak_mem_gb"])
+        rows.append(measure(cfg, args.iterations, args.reps))
+        print_table([rows[-1]], ["num_envs", "unroll", "params", "compile_s", "steps_per_s", "peak_mem_gb"])
+    print()
+    print_table(rows, ["num_envs", "unroll", "params", "compile_s", "steps_per_s", "peak_mem_gb"])
     write_json(
         args.json,
         dict(

@@ -49,6 +49,10 @@ class NetworkConfig:
     beta_init: float = param(3.0, lo=1.0, lo_open=True)
     compute_dtype: str = param("float32", choices=("float32", "bfloat16"), doc="matmul/conv dtype; params stay f32")
     activation: str = param("elu", choices=("elu", "relu", "tanh", "silu"))
+    # Same parameters, two lowerings: "shifted" (im2col over both axes, depthwise as shifted
+    # multiply-adds) and "folded" (elevation folded into channels: every layer is one matmul
+    # over azimuth patches with a structured weight built from the kernel). See benchmarks/.
+    conv_impl: str = param("shifted", choices=("shifted", "folded"))
 
     def __post_init__(self) -> None:
         validate(self)
@@ -71,6 +75,42 @@ def _shifted(x: jax.Array, kernel: tuple[int, int], stride: tuple[int, int]) -> 
     return [x[:, i : i + sh * (ho - 1) + 1 : sh, j : j + sw * (wo - 1) + 1 : sw] for i in range(kh) for j in range(kw)]
 
 
+def _selector(w_in: int, kw: int, sw: int) -> np.ndarray:
+    """S[w, j, v] = 1 where elevation input w feeds tap j of output v (zero padding kw // 2)."""
+    w_out = -(-w_in // sw)
+    s = np.zeros((w_in, kw, w_out), np.float32)
+    for v in range(w_out):
+        for j in range(kw):
+            w = v * sw + j - kw // 2
+            if 0 <= w < w_in:
+                s[w, j, v] = 1.0
+    return s
+
+
+def _az_patches(x: jax.Array, kh: int, sh: int) -> jax.Array:
+    """[B, H, F] -> [B, ceil(H / sh), kh * F]: circular azimuth patches of a folded tensor."""
+    h = x.shape[1]
+    ho, ph = -(-h // sh), kh // 2
+    x = jnp.concatenate([x[:, h - ph :], x, x[:, :ph]], axis=1) if ph else x
+    return jnp.concatenate([x[:, i : i + sh * (ho - 1) + 1 : sh] for i in range(kh)], axis=-1)
+
+
+def _fold_kernel(kernel: jax.Array, kh: int, kw: int, sw: int, w_in: int, depthwise: bool) -> jax.Array:
+    """A conv kernel as the [kh * W * Cin, Wo * Cout] matrix acting on folded azimuth patches.
+
+    `kernel` is [kh * kw * Cin, Cout] (tap-major, as `Conv` holds it) or, depthwise, [kh * kw, C].
+    """
+    s = jnp.asarray(_selector(w_in, kw, sw), kernel.dtype)
+    if depthwise:
+        k = kernel.reshape(kh, kw, -1)
+        c = k.shape[-1]
+        f = jnp.einsum("wjv,ijc,cd->iwcvd", s, k, jnp.eye(c, dtype=kernel.dtype))
+    else:
+        k = kernel.reshape(kh, kw, -1, kernel.shape[-1])
+        f = jnp.einsum("wjv,ijco->iwcvo", s, k)
+    return f.reshape(kh * w_in * f.shape[2], -1)
+
+
 class Conv(nn.Module):
     """Standard 2-D conv as one matmul over gathered patches."""
 
@@ -78,11 +118,21 @@ class Conv(nn.Module):
     kernel: tuple[int, int]
     stride: tuple[int, int]
     dtype: jnp.dtype = jnp.float32
+    folded: bool = False
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
-        patches = jnp.concatenate(_shifted(x, self.kernel, self.stride), axis=-1)
-        return nn.Dense(self.features, kernel_init=nn.initializers.lecun_normal(), dtype=self.dtype)(patches)
+        (kh, kw), (sh, sw) = self.kernel, self.stride
+        b, h, w, c = x.shape
+        kernel = self.param("kernel", nn.initializers.lecun_normal(), (kh * kw * c, self.features))
+        bias = self.param("bias", nn.initializers.zeros, (self.features,)).astype(self.dtype)
+        x = x.astype(self.dtype)
+        if not self.folded:
+            patches = jnp.concatenate(_shifted(x, self.kernel, self.stride), axis=-1)
+            return patches @ kernel.astype(self.dtype) + bias
+        wf = _fold_kernel(kernel, kh, kw, sw, w, depthwise=False).astype(self.dtype)
+        y = _az_patches(x.reshape(b, h, w * c), kh, sh) @ wf
+        return y.reshape(b, y.shape[1], -1, self.features) + bias
 
 
 class DepthwiseConv(nn.Module):
@@ -91,14 +141,19 @@ class DepthwiseConv(nn.Module):
     kernel: tuple[int, int]
     stride: tuple[int, int]
     dtype: jnp.dtype = jnp.float32
+    folded: bool = False
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
-        taps = self.kernel[0] * self.kernel[1]
-        c = x.shape[-1]
+        (kh, kw), (sh, sw) = self.kernel, self.stride
+        taps = kh * kw
+        bsz, h, wd, c = x.shape
         w = self.param("kernel", nn.initializers.normal(np.sqrt(1.0 / taps)), (taps, c)).astype(self.dtype)
         b = self.param("bias", nn.initializers.zeros, (c,)).astype(self.dtype)
         x = x.astype(self.dtype)
+        if self.folded:
+            y = _az_patches(x.reshape(bsz, h, wd * c), kh, sh) @ _fold_kernel(w, kh, kw, sw, wd, depthwise=True)
+            return y.reshape(bsz, y.shape[1], -1, c) + b
         return sum(v * w[t] for t, v in enumerate(_shifted(x, self.kernel, self.stride))) + b
 
 
@@ -111,13 +166,14 @@ class LidarEncoder(nn.Module):
     def __call__(self, scan: jax.Array) -> jax.Array:
         act = ACTIVATIONS[self.cfg.activation]
         dt = jnp.dtype(self.cfg.compute_dtype)
+        folded = self.cfg.conv_impl == "folded"
         x = scan[..., None].astype(dt)
         for i, ((kernel, stride), ch) in enumerate(zip(CONV_LAYOUT, self.cfg.conv_channels, strict=True)):
             if i >= 2 and self.cfg.dsc:
-                x = DepthwiseConv(kernel, stride, dtype=dt, name=f"dsc{i + 1}_depthwise")(x)
+                x = DepthwiseConv(kernel, stride, dtype=dt, folded=folded, name=f"dsc{i + 1}_depthwise")(x)
                 x = nn.Dense(ch, dtype=dt, name=f"dsc{i + 1}_pointwise")(x)
             else:
-                x = Conv(ch, kernel, stride, dtype=dt, name=f"conv{i + 1}")(x)
+                x = Conv(ch, kernel, stride, dtype=dt, folded=folded, name=f"conv{i + 1}")(x)
             x = act(x)
         x = x.reshape(*x.shape[:-3], -1)
         x = nn.Dense(self.cfg.embed_dim, dtype=dt, name="embed")(x)

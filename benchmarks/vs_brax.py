@@ -1,0 +1,134 @@
+"""jaxnav's trainer beside brax's PPO on the same NavEnv, card, env count and batch shape.
+
+    python -m benchmarks.vs_brax --config configs/ppo_dsc.yaml                  # GPU
+    python -m benchmarks.vs_brax --config configs/smoke.yaml --iterations 2     # CPU smoke
+
+Both run PPO without the cost term: `num_envs` envs, `unroll_length` steps per env per
+iteration, `num_minibatches` minibatches and `update_epochs` epochs, from the same config.
+brax (`brax.training.agents.ppo.train`, its own vmap/auto-reset/episode wrappers, evals
+off) uses MLPs of about jaxnav's parameter count; its steps/s is the median of brax's own
+`training/sps` over the epochs after the first (the first includes compilation). jaxnav's is
+`benchmarks.train_throughput`'s measure: the median of `--reps` compiled calls of
+`--iterations` iterations after a warm-up. Reports both and the ratio jaxnav / brax.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import datetime
+import functools
+import time
+
+from benchmarks.common import device_name, median, print_table, versions, write_json
+from benchmarks.train_throughput import measure
+from jaxnav import config as config_lib
+from jaxnav.env import NavEnv
+
+
+def _shim_device_put_replicated() -> None:
+    """brax 0.14 still calls `jax.device_put_replicated`, which newer jax removed."""
+    import jax
+    import jax.numpy as jnp
+
+    try:
+        jax.device_put_replicated  # noqa: B018
+    except AttributeError:
+
+        def replicated(x, devices):
+            return jax.tree.map(lambda a: jnp.stack([jnp.asarray(a)] * len(devices)), x)
+
+        jax.device_put_replicated = replicated
+
+
+def brax_sps(cfg: config_lib.TrainConfig, iterations: int, epochs: int, hidden: tuple[int, ...]) -> dict:
+    from brax.training.agents.ppo import networks as ppo_networks
+    from brax.training.agents.ppo import train as ppo
+
+    _shim_device_put_replicated()
+    p = cfg.ppo
+    env = NavEnv(cfg.env)
+    steps_per_iteration = p.num_envs * p.unroll_length
+    sps: list[float] = []
+    t_first: list[float] = []
+
+    def progress(step, metrics):
+        sps.append(float(metrics["training/sps"]))
+        t_first.append(time.perf_counter())
+
+    factory = functools.partial(
+        ppo_networks.make_ppo_networks, policy_hidden_layer_sizes=hidden, value_hidden_layer_sizes=hidden
+    )
+    t0 = time.perf_counter()
+    _, params, _ = ppo.train(
+        environment=env,
+        num_timesteps=(epochs + 1) * iterations * steps_per_iteration,
+        num_evals=epochs + 2,  # an initial call + one per epoch; evals themselves are off
+        run_evals=False,
+        episode_length=cfg.env.max_episode_steps,
+        num_envs=p.num_envs,
+        unroll_length=p.unroll_length,
+        batch_size=p.num_envs // p.num_minibatches,
+        num_minibatches=p.num_minibatches,
+        num_updates_per_batch=p.update_epochs,
+        learning_rate=p.learning_rate,
+        entropy_cost=p.entropy_coef,
+        discounting=p.gamma,
+        gae_lambda=p.gae_lambda,
+        clipping_epsilon=p.clip_eps,
+        max_grad_norm=p.max_grad_norm,
+        reward_scaling=p.reward_scale,
+        network_factory=factory,
+        seed=cfg.seed,
+        progress_fn=progress,
+    )
+    import jax
+
+    n_params = sum(x.size for x in jax.tree.leaves((params[1], params[2])))
+    timed = sps[1:]  # the first epoch pays compilation
+    return dict(
+        trainer="brax ppo",
+        params=int(n_params),
+        first_epoch_incl_compile_s=t_first[0] - t0 if t_first else float("nan"),
+        steps_per_s=median(timed),
+        sps_epochs=sps,
+    )
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--config", default="configs/ppo_dsc.yaml")
+    p.add_argument("--iterations", type=int, default=5, help="iterations per timed call / brax epoch")
+    p.add_argument("--reps", type=int, default=3, help="timed repetitions (brax: epochs after the first)")
+    p.add_argument("--brax-hidden", type=int, nargs="+", default=[256, 128, 64])
+    p.add_argument("--json", default=None)
+    p.add_argument("overrides", nargs="*")
+    args = p.parse_args()
+    print(f"device {device_name()}  versions {versions()}")
+    cfg = config_lib.load(args.config, args.overrides)
+    cfg = dataclasses.replace(cfg, ppo=dataclasses.replace(cfg.ppo, safe=False))
+    ours = dict(trainer="jaxnav", **measure(cfg, args.iterations, args.reps))
+    print_table([ours], ["trainer", "params", "compile_s", "steps_per_s"])
+    theirs = brax_sps(cfg, args.iterations, args.reps + 1, tuple(args.brax_hidden))
+    print_table([theirs], ["trainer", "params", "first_epoch_incl_compile_s", "steps_per_s"])
+    ratio = ours["steps_per_s"] / theirs["steps_per_s"]
+    print()
+    print_table([ours, theirs], ["trainer", "params", "steps_per_s"])
+    print(f"jaxnav / brax steps/s: {ratio:.2f}  (num_envs {cfg.ppo.num_envs}, unroll {cfg.ppo.unroll_length}, "
+          f"{cfg.ppo.num_minibatches} minibatches x {cfg.ppo.update_epochs} epochs)")
+    write_json(
+        args.json,
+        dict(
+            date=datetime.date.today().isoformat(),
+            device=device_name(),
+            versions=versions(),
+            config=args.config,
+            overrides=args.overrides,
+            rows=[ours, theirs],
+            ratio=ratio,
+        ),
+    )
+
+
+if __name__ == "__main__":
+    main()

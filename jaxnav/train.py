@@ -7,7 +7,8 @@
     python -m jaxnav.train --summary                        # parameter table, then exit
 
 The scanned iteration runs in chunks of `chunk_iterations`; between chunks the CLI shows
-progress, appends every iteration's metrics to DIR/metrics.jsonl and TensorBoard, and saves an
+progress, appends every iteration's metrics to DIR/metrics.jsonl and TensorBoard (and plots
+them into DIR/learning_curves.png when it stops), and saves an
 orbax checkpoint of the whole train state. A non-finite loss stops the run and keeps the last
 good checkpoint.
 """
@@ -206,6 +207,7 @@ def train(
             where = run_dir / checkpoint.CHECKPOINT_DIR / str(good) if good is not None else "none"
             msg = f"non-finite loss or metrics at iteration {bad[0]}: training stopped. Last good checkpoint: {where}"
             bar.close()
+            _plot(run_dir)
             raise FloatingPointError(msg)
         state = new_state
         it += n
@@ -221,7 +223,16 @@ def train(
             lam=f"{last['lagrange']:.3f}",
         )
     bar.close()
+    _plot(run_dir)
     return last
+
+
+def _plot(run_dir: Path) -> None:
+    """learning_curves.png (return, success, cost, lambda; stage switches marked) in the run dir."""
+    from jaxnav import render
+
+    if (run_dir / "metrics.jsonl").exists() and (run_dir / "metrics.jsonl").stat().st_size:
+        render.learning_curves(run_dir)
 
 
 def main(argv: list[str] | None = None) -> int:

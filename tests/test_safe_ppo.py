@@ -129,6 +129,26 @@ def test_azimuth_padding_is_circular():
     np.testing.assert_allclose(jnp.roll(y, 1, axis=1), y_rolled, atol=1e-5)
 
 
+@pytest.mark.parametrize("dsc", [True, False])
+def test_folded_convs_equal_shifted_convs_with_the_same_params(dsc):
+    """The two lowerings share one parameter tree and compute the same function and gradient."""
+    from jaxnav.agents.networks import ActorCritic
+
+    shifted, folded = (ActorCritic(NetworkConfig(dsc=dsc, conv_impl=impl)) for impl in ("shifted", "folded"))
+    obs = jax.random.uniform(jax.random.key(1), (16, 157))
+    params = shifted.init(jax.random.key(0), obs)["params"]
+    assert jax.tree.structure(params) == jax.tree.structure(folded.init(jax.random.key(0), obs)["params"])
+
+    def out(net, p):
+        dist, v, c = net.apply({"params": p}, obs)
+        return dist.alpha.sum() + (v * obs[:, 20]).sum() + (c * obs[:, 40]).sum()
+
+    np.testing.assert_allclose(out(folded, params), out(shifted, params), rtol=1e-5)
+    ga, gb = (jax.grad(lambda p, n=n: out(n, p))(params) for n in (shifted, folded))
+    for a, b in zip(jax.tree.leaves(ga), jax.tree.leaves(gb), strict=True):
+        np.testing.assert_allclose(b, a, rtol=1e-4, atol=1e-5)
+
+
 TWO_DEVICES = textwrap.dedent(
     """
     import jax, numpy as np

@@ -76,6 +76,7 @@ def test_resume_continues_bit_for_bit(tmp_path, tiny_cfg, one_chunk_run):
 
 
 def test_load_policy_is_jittable_and_vmappable(tiny_cfg, one_chunk_run):
+    assert (one_chunk_run / "learning_curves.png").stat().st_size > 10_000
     policy = checkpoint.load_policy(one_chunk_run)
     assert policy.env_config == tiny_cfg.env and policy.config == tiny_cfg
     obs = jax.random.uniform(jax.random.key(0), (5, 157))

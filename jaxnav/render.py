@@ -17,8 +17,13 @@ from jaxnav.sim import forest, lidar, quadrotor
 from jaxnav.sim.math import quat_to_mat
 
 
-def record_episode(policy, env_config: EnvConfig, num_obstacles: int, seed: int = 0, index: int = 0) -> dict:
-    """Fly evaluation episode `index` of `seed` (as `evaluate.rollout_episodes` draws it)."""
+def record_episode(
+    policy, env_config: EnvConfig, num_obstacles: int, seed: int = 0, index: int = 0, max_steps: int | None = None
+) -> dict:
+    """Fly evaluation episode `index` of `seed` (as `evaluate.rollout_episodes` draws it).
+
+    `max_steps` cuts the flight short (outcome "running" if it has not ended by then).
+    """
     from jaxnav.evaluate import evaluation_config  # the same worlds as the evaluation
 
     cfg = evaluation_config(env_config, num_obstacles)
@@ -26,7 +31,7 @@ def record_episode(policy, env_config: EnvConfig, num_obstacles: int, seed: int 
     step, act = jax.jit(env.step), jax.jit(policy)
     state = jax.jit(env.reset)(jax.random.fold_in(jax.random.key(seed), index))
     qpos = [np.asarray(state.pipeline_state.qpos)]
-    for _ in range(cfg.max_episode_steps):
+    for _ in range(min(cfg.max_episode_steps, max_steps or cfg.max_episode_steps)):
         state = step(state, act(state.obs))
         qpos.append(np.asarray(state.pipeline_state.qpos))
         if float(state.done):
@@ -53,13 +58,14 @@ def episode_video(
     width: int = 640,
     height: int = 360,
     every: int = 2,
+    max_steps: int | None = None,
 ) -> dict:
     """Render one episode to `path` (MP4) from the chase camera, hits in red, misses in grey."""
     os.environ.setdefault("MUJOCO_GL", "egl" if jax.default_backend() == "gpu" else "osmesa")
     import imageio
     import mujoco
 
-    ep = record_episode(policy, env_config, num_obstacles, seed, index)
+    ep = record_episode(policy, env_config, num_obstacles, seed, index, max_steps)
     cfg = ep["config"]
     xml = forest.to_mjcf(ep["forest"], drone_xml=quadrotor.body_xml(cfg.quadrotor))
     model = mujoco.MjModel.from_xml_string(xml)

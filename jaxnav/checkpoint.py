@@ -156,6 +156,34 @@ def load_policy(run_dir_or_checkpoint: str | Path, expect: config_lib.TrainConfi
     return Policy(out["params"], net, cfg)
 
 
+def export_policy(run_dir_or_checkpoint: str | Path, dst: str | Path, note: str = "") -> Path:
+    """Write a policy-only run directory (config + params, no train state) to `dst`.
+
+    It loads with `load_policy` like the run itself, but is a few hundred kB instead of the
+    tens of MB a full checkpoint holds (the env state of every env): small enough to ship
+    in git. `note` goes to `dst/README.md` (e.g. the training command).
+    """
+    run_dir, step = _find_run(Path(run_dir_or_checkpoint))
+    policy = load_policy(run_dir_or_checkpoint)
+    mgr = manager(run_dir)
+    step = mgr.latest_step() if step is None else step
+    dst = Path(dst)
+    if dst.exists() and any(dst.iterdir()):
+        raise FileExistsError(f"export destination {str(dst)!r} is not empty")
+    write_config(dst, policy.config)
+    out = manager(dst)
+    out.save(
+        step,
+        args=ocp.args.Composite(
+            params=ocp.args.StandardSave(policy.params), config=ocp.args.JsonSave(config_lib.to_dict(policy.config))
+        ),
+    )
+    out.wait_until_finished()
+    if note:
+        (dst / "README.md").write_text(note)
+    return dst
+
+
 def config_diff(a: dict, b: dict, prefix: str = "") -> str:
     """'key: a != b' for every differing leaf of two nested config dicts."""
     out = []

@@ -91,6 +91,19 @@ def test_load_policy_is_jittable_and_vmappable(tiny_cfg, one_chunk_run):
     checkpoint.load_policy(one_chunk_run / "checkpoints" / "2")
 
 
+def test_exported_policy_is_small_and_acts_like_the_run(tmp_path, one_chunk_run):
+    dst = checkpoint.export_policy(one_chunk_run, tmp_path / "shipped", note="trained by a test")
+    size = sum(f.stat().st_size for f in dst.rglob("*") if f.is_file())
+    full = sum(f.stat().st_size for f in one_chunk_run.rglob("*") if f.is_file())
+    assert size < full / 3 and (dst / "README.md").read_text() == "trained by a test"
+    a, b = checkpoint.load_policy(one_chunk_run), checkpoint.load_policy(dst)
+    assert leaves_equal(a.params, b.params) and a.config == b.config
+    obs = jax.random.uniform(jax.random.key(0), (4, 157))
+    np.testing.assert_array_equal(a(obs), b(obs))
+    with pytest.raises(FileExistsError, match="not empty"):
+        checkpoint.export_policy(one_chunk_run, dst)
+
+
 def test_load_policy_rejects_other_configs_and_missing_paths(tmp_path, tiny_cfg, one_chunk_run):
     copy_run(one_chunk_run, tmp_path / "r")
     other = C.load("configs/smoke.yaml", [*TINY, "network.trunk=[32]"])

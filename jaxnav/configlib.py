@@ -151,12 +151,25 @@ def apply_overrides(data: dict, overrides: list[str]) -> dict:
     out = yaml.safe_load(yaml.safe_dump(data)) or {}
     for text in overrides:
         keys, value = parse_override(text)
-        node = out
-        for k in keys[:-1]:
-            node = node.setdefault(k, {})
-            if not isinstance(node, dict):
-                raise ConfigError(f"override {text!r}: {k} is not a section")
-        node[keys[-1]] = value
+        node: Any = out
+        for depth, k in enumerate(keys):
+            last = depth == len(keys) - 1
+            if isinstance(node, list):  # a list of sections (the curriculum): index by number
+                if not (k.isdigit() and int(k) < len(node)):
+                    raise ConfigError(f"override {text!r}: {k!r} must be an index in [0, {len(node) - 1}]")
+                if last:
+                    node[int(k)] = value
+                else:
+                    node = node[int(k)]
+            elif isinstance(node, dict):
+                if last:
+                    node[k] = value
+                else:
+                    node = node.setdefault(k, {})
+            else:
+                raise ConfigError(f"override {text!r}: {keys[depth - 1]} is not a section")
+        if not isinstance(node, (dict, list)):
+            raise ConfigError(f"override {text!r}: {keys[-2]} is not a section")
     return out
 
 

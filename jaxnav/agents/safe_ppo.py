@@ -189,6 +189,9 @@ class Program(NamedTuple):
     policy: Callable[[Any, jax.Array], Beta]
     num_iterations: int
     mesh: Mesh
+    # The two halves of an iteration, exposed for profiling (benchmarks/profile_split.py).
+    rollout: Callable[[Any, Any, EpisodeAcc, jax.Array], tuple]  # params, env_state, episode, key
+    update: Callable[[Any, Any, jax.Array, dict, jax.Array], tuple]  # params, opt, lambda, batch, key
 
 
 def data_mesh(devices=None) -> Mesh:
@@ -362,4 +365,4 @@ def make_program(
     def train(key: jax.Array) -> tuple[TrainState, dict]:
         return run(init(key), num_iterations)
 
-    return Program(init, iterate, run, train, policy, num_iterations, mesh)
+    return Program(init, iterate, run, train, policy, num_iterations, mesh, rollout, update)

@@ -18,7 +18,7 @@ if [ "${SKIP_NET:-0}" != 1 ]; then
 fi
 timeout $((TRAIN_MIN * 60 + 90)) python -m jaxnav.train --config configs/paper.yaml --run-dir $RUN \
   --stop-after-minutes "$TRAIN_MIN" seed="$SEED" network.conv_impl=folded \
-  curriculum.0.env_steps="$STAGE_STEPS" curriculum.1.env_steps="$STAGE_STEPS" curriculum.2.env_steps="$STAGE_STEPS"
+  curriculum.0.env_steps="$STAGE_STEPS" curriculum.1.env_steps="$STAGE_STEPS" curriculum.2.env_steps="$STAGE_STEPS" $EXTRA
 timeout 150 python -m jaxnav.evaluate --checkpoint $RUN --episodes 1024 --json "$OUT/eval_s$SEED.json"
 python - <<PY
 from jaxnav import checkpoint

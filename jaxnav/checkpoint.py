@@ -94,16 +94,31 @@ def restore(mgr: ocp.CheckpointManager, like: Any, step: int | None = None) -> t
     return _from_saved(out["state"], like), out["config"]
 
 
-class Policy:
-    """A trained actor: `policy(obs)` is the deterministic action (the Beta mode mapped to
-    [-1, 1]^3), `policy(obs, key)` a sampled one; obs is [157] or [..., 157]. Pure and
-    jit/vmap-friendly: the parameters are a pytree attribute, not hidden state."""
+DETERMINISTIC = ("mean", "mode")
 
-    def __init__(self, params: Any, net: ActorCritic, config: config_lib.TrainConfig):
+
+class Policy:
+    """A trained actor: `policy(obs)` is the deterministic action (the Beta mean mapped to
+    [-1, 1]^3), `policy(obs, key)` a sampled one; obs is [157] or [..., 157]. Pure and
+    jit/vmap-friendly: the parameters are a pytree attribute, not hidden state.
+
+    The mean, not the mode, is the deterministic action: where one of alpha, beta nears 1 the
+    mode jumps to the interval's edge, i.e. a saturated command (full climb, full speed). On
+    the paper model at 300 obstacles the mode flew 43% of episodes out of bounds ("abnormal")
+    and succeeded in 27%; the mean succeeded in 84% (128 episodes, CPU). `deterministic="mode"`
+    keeps the other choice available.
+    """
+
+    def __init__(
+        self, params: Any, net: ActorCritic, config: config_lib.TrainConfig, deterministic: str = "mean"
+    ):
+        if deterministic not in DETERMINISTIC:
+            raise ConfigError(f"deterministic={deterministic!r}: must be one of {DETERMINISTIC}")
         self.params = params
         self.net = net
         self.config = config
         self.env_config: EnvConfig = config.env
+        self.deterministic = deterministic
 
     def distribution(self, obs: jax.Array) -> distributions.Beta:
         dist, _, _ = self.net.apply({"params": self.params}, jnp.atleast_2d(obs))
@@ -111,7 +126,10 @@ class Policy:
 
     def __call__(self, obs: jax.Array, key: jax.Array | None = None) -> jax.Array:
         dist = self.distribution(obs)
-        u = dist.mode() if key is None else dist.sample(key)
+        if key is not None:
+            u = dist.sample(key)
+        else:
+            u = dist.mean() if self.deterministic == "mean" else dist.mode()
         a = distributions.to_action(u)
         return a[0] if obs.ndim == 1 else a.reshape(*obs.shape[:-1], a.shape[-1])
 
@@ -128,10 +146,13 @@ def _find_run(path: Path) -> tuple[Path, int | None]:
     raise FileNotFoundError(f"{str(path)!r} is neither a run directory (with {CONFIG_FILE}) nor one of its checkpoints")
 
 
-def load_policy(run_dir_or_checkpoint: str | Path, expect: config_lib.TrainConfig | None = None) -> Policy:
+def load_policy(
+    run_dir_or_checkpoint: str | Path, expect: config_lib.TrainConfig | None = None, deterministic: str = "mean"
+) -> Policy:
     """Load the policy of a run directory (latest checkpoint) or of one checkpoint folder.
 
     `expect`: fail with a clear message if the run's network or env config differs from it.
+    `deterministic`: "mean" (default) or "mode" of the Beta for `policy(obs)` without a key.
     """
     run_dir, step = _find_run(Path(run_dir_or_checkpoint))
     cfg = read_config(run_dir)
@@ -153,7 +174,7 @@ def load_policy(run_dir_or_checkpoint: str | Path, expect: config_lib.TrainConfi
         )
     except (ValueError, KeyError) as e:
         raise ConfigError(f"checkpoint {step} in {str(run_dir)!r} does not match its config's network: {e}") from e
-    return Policy(out["params"], net, cfg)
+    return Policy(out["params"], net, cfg, deterministic)
 
 
 def export_policy(run_dir_or_checkpoint: str | Path, dst: str | Path, note: str = "") -> Path:

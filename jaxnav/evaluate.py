@@ -115,6 +115,7 @@ COLUMNS = (
     "success_rate",
     "collision_rate",
     "timeout_rate",
+    "abnormal_rate",
     "average_return",
     "average_episode_length",
     "episode_cost",
@@ -150,13 +151,14 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--episodes", type=int, default=1024, help="episodes per density (fixed seeds)")
     p.add_argument("--seed", type=int, default=0, help="seed of the evaluation forests")
     p.add_argument("--max-speed", type=float, help="override the env's max_speed (m/s)")
+    p.add_argument("--action", choices=("mean", "mode"), default="mean", help="deterministic action: Beta mean or mode")
     p.add_argument("--json", help="write the table as JSON here")
     p.add_argument("--video", help="render one episode per density to FILE.mp4 (FILE-<obstacles>.mp4 if several)")
     args = p.parse_args(argv)
     try:
         if args.episodes < 1:
             raise ConfigError(f"--episodes={args.episodes}: must be at least 1")
-        policy = load_policy(args.checkpoint)
+        policy = load_policy(args.checkpoint, deterministic=args.action)
         env_cfg = policy.env_config
         if args.max_speed is not None:
             env_cfg = dataclasses.replace(env_cfg, max_speed=args.max_speed)

@@ -52,7 +52,7 @@ class NetworkConfig:
     # Same parameters, two lowerings: "shifted" (im2col over both axes, depthwise as shifted
     # multiply-adds) and "folded" (elevation folded into channels: every layer is one matmul
     # over azimuth patches with a structured weight built from the kernel). See benchmarks/.
-    conv_impl: str = param("shifted", choices=("shifted", "folded"))
+    conv_impl: str = param("folded", choices=("shifted", "folded"))
 
     def __post_init__(self) -> None:
         validate(self)

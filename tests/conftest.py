@@ -8,6 +8,7 @@ import jax  # noqa: E402
 
 # Many tests build the same small programs: a persistent compilation cache shared by the
 # session compiles each once (the CPU suite is compile-bound).
-jax.config.update("jax_compilation_cache_dir", os.environ.get("JAXNAV_TEST_CACHE", tempfile.mkdtemp(prefix="jaxcc-")))
+os.environ.setdefault("JAXNAV_TEST_CACHE", tempfile.mkdtemp(prefix="jaxcc-"))  # notebook kernels share it
+jax.config.update("jax_compilation_cache_dir", os.environ["JAXNAV_TEST_CACHE"])
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
 jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)

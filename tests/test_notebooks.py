@@ -16,6 +16,10 @@ def run_notebook(name: str, tmp_path: Path, monkeypatch) -> nbformat.NotebookNod
     monkeypatch.setenv("JAXNAV_NOTEBOOK_TINY", "1")
     monkeypatch.setenv("JAXNAV_RUN_DIR", str(tmp_path / "run"))
     monkeypatch.setenv("MUJOCO_GL", os.environ.get("MUJOCO_GL", "osmesa"))
+    # The suite's persistent compile cache: the tiny notebook run compiles what the tests did.
+    monkeypatch.setenv("JAX_COMPILATION_CACHE_DIR", os.environ["JAXNAV_TEST_CACHE"])
+    monkeypatch.setenv("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.5")
+    monkeypatch.setenv("JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES", "0")
     nb = nbformat.read(ROOT / "notebooks" / f"{name}.ipynb", as_version=4)
     NotebookClient(nb, timeout=900, kernel_name="python3", resources={"metadata": {"path": str(ROOT)}}).execute()
     return nb

@@ -6,7 +6,6 @@ trajectories over the forest, and learning curves of a run.
 from __future__ import annotations
 
 import json
-import os
 from pathlib import Path
 
 import jax
@@ -61,7 +60,6 @@ def episode_video(
     max_steps: int | None = None,
 ) -> dict:
     """Render one episode to `path` (MP4) from the chase camera, hits in red, misses in grey."""
-    os.environ.setdefault("MUJOCO_GL", "egl" if jax.default_backend() == "gpu" else "osmesa")
     import imageio
     import mujoco
 
@@ -97,7 +95,6 @@ def render_frame(
     policy, env_config: EnvConfig, num_obstacles: int, seed: int = 0, width: int = 320, height: int = 180
 ) -> np.ndarray:
     """The first frame of an episode, [height, width, 3] uint8 (for tests and thumbnails)."""
-    os.environ.setdefault("MUJOCO_GL", "egl" if jax.default_backend() == "gpu" else "osmesa")
     import mujoco
 
     ep = record_episode(policy, env_config, num_obstacles, seed)

@@ -1,0 +1,108 @@
+"""Write results/paper/table1.md and table1.json: our Table I rows beside the paper's.
+
+    python -m benchmarks.paper_table --row "Ours (Full)" RUN_DIR EVAL_JSON [--row ...] --card "one H200"
+
+Each `--row NAME RUN EVAL` names a trained run (its config.yaml and metrics.jsonl give the
+env steps, wall-clock and parameter count) and the JSON that `python -m jaxnav.evaluate --json`
+wrote for it. Rows of Table I without a run are listed with the paper's numbers only.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from jaxnav import checkpoint
+from jaxnav.agents.networks import count_params
+
+# Table I of the paper (success rate; 128 evaluation episodes, judging by the 1/128 steps).
+PAPER = {
+    "Vanilla PPO": (False, False, False, {"100": 0.83594, "200": 0.69531, "300": 0.60938}),
+    "PPO + DSC": (True, False, False, {"100": 0.86719, "200": 0.70313, "300": 0.66406}),
+    "PPO + DSC + Safe RL": (True, True, False, {"100": 0.96875, "200": 0.90625, "300": 0.86719}),
+    "Ours (Full)": (True, True, True, {"100": 0.96875, "200": 0.95313, "300": 0.94531}),
+}
+DENSITIES = ("100", "200", "300")
+
+
+def row_of(name: str, run: Path, eval_json: Path, card: str) -> dict:
+    policy = checkpoint.load_policy(run)
+    cfg = policy.config
+    metrics = [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines() if x]
+    ev = json.loads(eval_json.read_text())
+    paper_key = name.split(" [")[0]
+    return dict(
+        method=name,
+        paper_row=paper_key if paper_key in PAPER else None,
+        dsc=cfg.network.dsc,
+        safe=cfg.ppo.safe,
+        curriculum=[dict(num_obstacles=s.num_obstacles, env_steps=s.env_steps) for s in cfg.curriculum],
+        cost_limit=cfg.ppo.cost_limit,
+        seed=cfg.seed,
+        params=count_params(policy.params),
+        env_steps=metrics[-1]["env_steps"],
+        train_wall_s=metrics[-1]["wall_s"],
+        card=card,
+        eval=ev,
+    )
+
+
+def fmt_rate(ev: dict, key: str) -> str:
+    lo, hi = ev["ci95"][key]
+    return f"{ev[key]:.3f} [{lo:.3f}, {hi:.3f}]"
+
+
+def markdown(rows: list[dict]) -> str:
+    out = [
+        "| method | DSC | Safe RL | curriculum | params | env steps | train wall-clock | card | "
+        + " | ".join(f"SR ({d}) ours [95% CI] / paper" for d in DENSITIES)
+        + " | collision rate (300) | cost rate (300) |",
+        "| --- | :-: | :-: | :-: | ---: | ---: | ---: | --- | "
+        + " | ".join("---" for _ in DENSITIES)
+        + " | --- | --- |",
+    ]
+    mark = {True: "yes", False: "no"}
+    done = {r["paper_row"] for r in rows}
+    for r in rows:
+        paper = PAPER.get(r["paper_row"] or "", (None, None, None, {}))[3]
+        srs = [
+            (fmt_rate(r["eval"][d], "success_rate") if d in r["eval"] else "-") + f" / {paper.get(d, '-')}"
+            for d in DENSITIES
+        ]
+        ev300 = r["eval"].get("300")
+        out.append(
+            f"| {r['method']} | {mark[r['dsc']]} | {mark[r['safe']]} | {mark[bool(r['curriculum'])]} | "
+            f"{r['params']:,} | {r['env_steps'] / 1e6:.0f}M | {r['train_wall_s'] / 60:.1f} min | {r['card']} | "
+            + " | ".join(srs)
+            + f" | {fmt_rate(ev300, 'collision_rate') if ev300 else '-'} | "
+            + (f"{ev300['cost_rate']:.4f}" if ev300 else "-")
+            + " |"
+        )
+    for name, (dsc, safe, cur, sr) in PAPER.items():
+        if name not in done:
+            out.append(
+                f"| {name} (not trained here) | {mark[dsc]} | {mark[safe]} | {mark[cur]} | - | - | - | - | "
+                + " | ".join(f"- / {sr[d]}" for d in DENSITIES)
+                + " | - | - |"
+            )
+    return "\n".join(out) + "\n"
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--row", nargs=3, action="append", metavar=("NAME", "RUN", "EVAL_JSON"), required=True)
+    p.add_argument("--card", required=True, help="the GPU the runs trained on")
+    p.add_argument("--out", default="results/paper")
+    args = p.parse_args()
+    rows = [row_of(n, Path(r), Path(e), args.card) for n, r, e in args.row]
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    table = {"rows": rows, "paper": {k: v[3] for k, v in PAPER.items()}}
+    (out / "table1.json").write_text(json.dumps(table, indent=2))
+    (out / "table1.md").write_text(markdown(rows))
+    print(markdown(rows))
+
+
+if __name__ == "__main__":
+    main()

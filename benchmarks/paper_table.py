@@ -13,8 +13,10 @@ import argparse
 import json
 from pathlib import Path
 
+import jax
+
 from jaxnav import checkpoint
-from jaxnav.agents.networks import count_params
+from jaxnav.agents.networks import NetworkConfig, count_params, make_network
 
 # Table I of the paper (success rate; 128 evaluation episodes, judging by the 1/128 steps).
 PAPER = {
@@ -81,8 +83,9 @@ def markdown(rows: list[dict]) -> str:
         )
     for name, (dsc, safe, cur, sr) in PAPER.items():
         if name not in done:
+            params = count_params(jax.eval_shape(make_network(NetworkConfig(dsc=dsc))[1], jax.random.key(0)))
             out.append(
-                f"| {name} (not trained here) | {mark[dsc]} | {mark[safe]} | {mark[cur]} | - | - | - | - | "
+                f"| {name} (not trained here) | {mark[dsc]} | {mark[safe]} | {mark[cur]} | {params:,} | - | - | - | "
                 + " | ".join(f"- / {sr[d]}" for d in DENSITIES)
                 + " | - | - |"
             )

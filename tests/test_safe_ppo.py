@@ -184,3 +184,39 @@ def test_two_devices_give_the_same_update_as_one():
         [sys.executable, "-c", TWO_DEVICES], env=env, cwd=root, capture_output=True, text=True, timeout=900
     )
     assert r.returncode == 0, r.stdout + r.stderr[-3000:]
+
+
+def test_rollout_next_values_are_values_of_the_true_next_states():
+    """The rollout evaluates V only on obs (and on final_obs of truncated envs); its next values
+    must equal V(final_obs) of a plain re-simulation wherever they are bootstrapped from."""
+    from jaxnav import config as C
+    from jaxnav.agents.distributions import to_action
+    from jaxnav.train import build_program
+
+    cfg = C.load(
+        "configs/smoke.yaml",
+        ["ppo.num_envs=16", "ppo.unroll_length=40", "env.max_episode_seconds=0.6"],  # 15-step episodes
+    )
+    prog = build_program(cfg)
+    state = jax.jit(prog.init)(jax.random.key(3))
+    # Stagger the episode clocks: 12 envs time out together, 4 alone, at different steps.
+    steps = jnp.asarray([0] * 12 + [3, 6, 9, 12], state.env_state.info["steps"].dtype)
+    state = state.replace(env_state=state.env_state.replace(info={**state.env_state.info, "steps": steps}))
+    _, _, _, traj = jax.jit(prog.rollout)(state.params, state.env_state, state.episode, jax.random.key(4))
+    from jaxnav.env import NavEnv
+    from jaxnav.vec_env import VecNavEnv
+
+    env = VecNavEnv(NavEnv(cfg.env), cfg.ppo.num_envs)
+    step = jax.jit(env.step)
+    value = jax.jit(lambda o: prog.policy(state.params, o)[1])
+    s = state.env_state
+    truncations = []
+    for t in range(cfg.ppo.unroll_length):
+        s = step(s, to_action(traj.u[t]))
+        ref = np.asarray(value(s.info["final_obs"]))
+        boot = np.asarray(traj.terminated[t]) == 0  # where the next value enters the TD target
+        truncations.append(int(np.sum(np.asarray(traj.done[t]) * (1 - np.asarray(traj.terminated[t])))))
+        np.testing.assert_allclose(np.asarray(traj.next_value[t])[boot], ref[boot], rtol=1e-4, atol=1e-4)
+    # Both paths ran: a step where more envs truncated than the gathered forward holds (8),
+    # and steps with a few.
+    assert max(truncations) > 8 and any(0 < n <= 8 for n in truncations), truncations

@@ -254,10 +254,14 @@ def make_program(
             dist, value, cost_value = policy(params, obs)
             u = dist.sample(k_act)
             nxt = env.step(env_state, to_action(u))
-            _, next_value, next_cost_value = policy(params, nxt.info["final_obs"])
             m = nxt.metrics
             done = nxt.done
-            terminated = done * (1.0 - nxt.info["truncation"])
+            truncated = done * nxt.info["truncation"]
+            terminated = done - truncated
+            # V of the pre-reset state is needed only where an episode was truncated (a
+            # terminated one does not bootstrap; a running one's next value is the next
+            # step's V(obs)): evaluate it for those few envs, not the whole batch.
+            trunc_value, trunc_cost_value = truncated_values(params, nxt.info["final_obs"], truncated)
             ep_ret = ep.ret + nxt.reward
             ep_cost = ep.cost + nxt.info["cost"]
             ep_len = ep.length + 1.0
@@ -278,8 +282,8 @@ def make_program(
                 cost_value=cost_value,
                 reward=nxt.reward * cfg.reward_scale,
                 cost=nxt.info["cost"],
-                next_value=next_value,
-                next_cost_value=next_cost_value,
+                next_value=trunc_value,  # completed after the scan for envs still running
+                next_cost_value=trunc_cost_value,
                 terminated=terminated,
                 done=done,
             )
@@ -290,7 +294,41 @@ def make_program(
         (env_state, episode, sums), traj = jax.lax.scan(
             step, (env_state, episode, sums0), jax.random.split(key, cfg.unroll_length)
         )
+        _, last_value, last_cost_value = policy(params, env_state.obs)
+
+        def following(v, v_last, v_trunc):
+            """Next-state values: V(obs_{t+1}) while running, V(final_obs) where truncated."""
+            nxt = jnp.concatenate([v[1:], v_last[None]], axis=0)
+            return jnp.where(traj.done > 0, v_trunc, nxt)
+
+        traj = traj._replace(
+            next_value=following(traj.value, last_value, traj.next_value),
+            next_cost_value=following(traj.cost_value, last_cost_value, traj.next_cost_value),
+        )
         return env_state, episode, sums, traj
+
+    trunc_slots = min(cfg.num_envs, max(8, cfg.num_envs // 64))
+
+    def truncated_values(params, final_obs, truncated):
+        """(V, V_C) of final_obs where `truncated` (0 elsewhere): a gathered forward of at most
+        `trunc_slots` envs, or of the whole batch when more are truncated at once (e.g. a
+        batch that started together and timed out together)."""
+
+        def some(_):
+            (idx,) = jnp.nonzero(truncated > 0, size=trunc_slots, fill_value=0)
+            valid = jnp.arange(trunc_slots) < jnp.sum(truncated > 0)
+            _, v, c = policy(params, final_obs[idx])
+            zeros = jnp.zeros(cfg.num_envs)
+            return (
+                zeros.at[idx].add(jnp.where(valid, v, 0.0)),
+                zeros.at[idx].add(jnp.where(valid, c, 0.0)),
+            )
+
+        def every(_):
+            _, v, c = policy(params, final_obs)
+            return v * truncated, c * truncated
+
+        return jax.lax.cond(jnp.sum(truncated > 0) > trunc_slots, every, some, None)
 
     def update(params, opt_state, lagrange, batch, key):
         n = cfg.batch_size

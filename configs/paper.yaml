@@ -17,7 +17,7 @@ ppo:
   learning_rate: 0.0003
   entropy_coef: 0.01
   safe: true
-  cost_limit: 0.05
+  cost_limit: 0.02
   lambda_lr: 0.05
 curriculum:
   - {num_obstacles: 100, env_steps: 100000000}

@@ -49,7 +49,10 @@ class PPOConfig:
     safe: bool = param(True, doc="PPO-Lagrangian; False is plain PPO")
     lambda_init: float = param(0.0, lo=0.0)
     lambda_lr: float = param(0.05, lo=0.0, doc="eta of the dual step")
-    cost_limit: float = param(0.05, lo=0.0, doc="d_limit on the mean per-step cost")
+    # The paper gives no d_limit. At 0.05 the measured cost per step of the paper config
+    # (0.012-0.04) never exceeded it and lambda stayed 0 for a whole curriculum run; at 0.02 it
+    # binds from 200 obstacles on and halved the collisions at 300 (results/paper/README.md).
+    cost_limit: float = param(0.02, lo=0.0, doc="d_limit on the mean per-step cost")
 
     def __post_init__(self) -> None:
         validate(self)

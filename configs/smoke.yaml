@@ -25,3 +25,4 @@ ppo:
   update_epochs: 4
   learning_rate: 0.001
   safe: true
+  cost_limit: 0.05  # what the smoke run was tuned with; 20 sparse obstacles cost little anyway

@@ -143,8 +143,9 @@ def test_folded_convs_equal_shifted_convs_with_the_same_params(dsc):
         dist, v, c = net.apply({"params": p}, obs)
         return dist.alpha.sum() + (v * obs[:, 20]).sum() + (c * obs[:, 40]).sum()
 
-    np.testing.assert_allclose(out(folded, params), out(shifted, params), rtol=1e-5)
-    ga, gb = (jax.grad(lambda p, n=n: out(n, p))(params) for n in (shifted, folded))
+    f_shifted, f_folded = (jax.jit(lambda p, n=n: out(n, p)) for n in (shifted, folded))
+    np.testing.assert_allclose(f_folded(params), f_shifted(params), rtol=1e-5)
+    ga, gb = (jax.jit(jax.grad(f))(params) for f in (f_shifted, f_folded))
     for a, b in zip(jax.tree.leaves(ga), jax.tree.leaves(gb), strict=True):
         np.testing.assert_allclose(b, a, rtol=1e-4, atol=1e-5)
 

@@ -109,9 +109,7 @@ class Policy:
     keeps the other choice available.
     """
 
-    def __init__(
-        self, params: Any, net: ActorCritic, config: config_lib.TrainConfig, deterministic: str = "mean"
-    ):
+    def __init__(self, params: Any, net: ActorCritic, config: config_lib.TrainConfig, deterministic: str = "mean"):
         if deterministic not in DETERMINISTIC:
             raise ConfigError(f"deterministic={deterministic!r}: must be one of {DETERMINISTIC}")
         self.params = params
@@ -185,9 +183,8 @@ def export_policy(run_dir_or_checkpoint: str | Path, dst: str | Path, note: str 
     in git. `note` goes to `dst/README.md` (e.g. the training command).
     """
     run_dir, step = _find_run(Path(run_dir_or_checkpoint))
-    policy = load_policy(run_dir_or_checkpoint)
-    mgr = manager(run_dir)
-    step = mgr.latest_step() if step is None else step
+    step = manager(run_dir).latest_step() if step is None else step
+    policy = load_policy(run_dir / CHECKPOINT_DIR / str(step))
     dst = Path(dst)
     if dst.exists() and any(dst.iterdir()):
         raise FileExistsError(f"export destination {str(dst)!r} is not empty")

@@ -168,8 +168,6 @@ def apply_overrides(data: dict, overrides: list[str]) -> dict:
                     node = node.setdefault(k, {})
             else:
                 raise ConfigError(f"override {text!r}: {keys[depth - 1]} is not a section")
-        if not isinstance(node, (dict, list)):
-            raise ConfigError(f"override {text!r}: {keys[-2]} is not a section")
     return out
 
 

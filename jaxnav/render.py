@@ -30,7 +30,8 @@ def record_episode(
     step, act = jax.jit(env.step), jax.jit(policy)
     state = jax.jit(env.reset)(jax.random.fold_in(jax.random.key(seed), index))
     qpos = [np.asarray(state.pipeline_state.qpos)]
-    for _ in range(min(cfg.max_episode_steps, max_steps or cfg.max_episode_steps)):
+    steps = cfg.max_episode_steps if max_steps is None else min(cfg.max_episode_steps, max_steps)
+    for _ in range(steps):
         state = step(state, act(state.obs))
         qpos.append(np.asarray(state.pipeline_state.qpos))
         if float(state.done):
@@ -45,6 +46,15 @@ def _beam_segments(world, qpos: np.ndarray, cfg: EnvConfig) -> tuple[np.ndarray,
     d = np.asarray(lidar.scan(jax.tree.map(jax.numpy.asarray, world), pos, quat, cfg.lidar)).reshape(-1)
     dirs = np.asarray(lidar.beam_directions(cfg.lidar)).reshape(-1, 3) @ np.asarray(quat_to_mat(quat)).T
     return np.broadcast_to(pos, dirs.shape), pos + dirs * d[:, None], d < cfg.lidar.range
+
+
+def _scene_model(ep: dict):
+    """(MjModel, MjData) of a recorded episode's forest with the drone in it."""
+    import mujoco
+
+    xml = forest.to_mjcf(ep["forest"], drone_xml=quadrotor.body_xml(ep["config"].quadrotor))
+    model = mujoco.MjModel.from_xml_string(xml)
+    return model, mujoco.MjData(model)
 
 
 def episode_video(
@@ -65,9 +75,7 @@ def episode_video(
 
     ep = record_episode(policy, env_config, num_obstacles, seed, index, max_steps)
     cfg = ep["config"]
-    xml = forest.to_mjcf(ep["forest"], drone_xml=quadrotor.body_xml(cfg.quadrotor))
-    model = mujoco.MjModel.from_xml_string(xml)
-    data = mujoco.MjData(model)
+    model, data = _scene_model(ep)
     fps = int(round(1.0 / (cfg.dt * every)))
     with (
         mujoco.Renderer(model, height, width) as renderer,
@@ -97,10 +105,8 @@ def render_frame(
     """The first frame of an episode, [height, width, 3] uint8 (for tests and thumbnails)."""
     import mujoco
 
-    ep = record_episode(policy, env_config, num_obstacles, seed)
-    cfg = ep["config"]
-    model = mujoco.MjModel.from_xml_string(forest.to_mjcf(ep["forest"], drone_xml=quadrotor.body_xml(cfg.quadrotor)))
-    data = mujoco.MjData(model)
+    ep = record_episode(policy, env_config, num_obstacles, seed, max_steps=0)
+    model, data = _scene_model(ep)
     data.qpos[:7] = ep["qpos"][0]
     mujoco.mj_forward(model, data)
     with mujoco.Renderer(model, height, width) as renderer:

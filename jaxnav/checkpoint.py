@@ -118,12 +118,19 @@ class Policy:
         self.env_config: EnvConfig = config.env
         self.deterministic = deterministic
 
-    def distribution(self, obs: jax.Array) -> distributions.Beta:
-        dist, _, _ = self.net.apply({"params": self.params}, jnp.atleast_2d(obs))
+    def distribution(self, obs: jax.Array, params: Any = None) -> distributions.Beta:
+        params = self.params if params is None else params
+        dist, _, _ = self.net.apply({"params": params}, jnp.atleast_2d(obs))
         return dist
 
     def __call__(self, obs: jax.Array, key: jax.Array | None = None) -> jax.Array:
-        dist = self.distribution(obs)
+        return self.apply(self.params, obs, key)
+
+    def apply(self, params: Any, obs: jax.Array, key: jax.Array | None = None) -> jax.Array:
+        """The action under `params` (same tree as `self.params`). Passing the parameters as an
+        argument, not closing over them, lets a jitted caller reuse one compiled program (and
+        the persistent compilation cache) for every checkpoint of the same network."""
+        dist = self.distribution(obs, params)
         if key is not None:
             u = dist.sample(key)
         else:

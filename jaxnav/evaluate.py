@@ -29,11 +29,17 @@ def rollout_episodes(
 ) -> dict[str, np.ndarray]:
     """Per-episode results ([episodes] arrays, see EPISODE_FIELDS) of a deterministic policy.
 
-    policy: obs [E, 157] -> action [E, 3] in [-1, 1], traceable by jax. Episode i's world is
-    drawn from `jax.random.fold_in(jax.random.key(seed), i)`, the same for every policy.
+    policy: obs [E, 157] -> action [E, 3] in [-1, 1], traceable by jax; a `checkpoint.Policy`
+    (batched natively) has its parameters passed into the jitted rollout as an argument, so
+    every checkpoint of one network shares a compiled program. Episode i's world is drawn from
+    `jax.random.fold_in(jax.random.key(seed), i)`, the same for every policy.
     """
     env = NavEnv(evaluation_config(env_config, num_obstacles))
-    return jax.tree.map(np.asarray, _rollout(policy, env, episodes, seed))
+    if hasattr(policy, "apply") and hasattr(policy, "params"):
+        params, act = policy.params, policy.apply
+    else:
+        params, act = None, lambda _, obs: policy(obs)
+    return jax.tree.map(np.asarray, _rollout(act, params, env, episodes, seed))
 
 
 def evaluation_config(env_config: EnvConfig, num_obstacles: int) -> EnvConfig:
@@ -42,16 +48,16 @@ def evaluation_config(env_config: EnvConfig, num_obstacles: int) -> EnvConfig:
     return dataclasses.replace(env_config, num_obstacles=num_obstacles, max_obstacles=max(num_obstacles, 1))
 
 
-def _rollout(policy, env: NavEnv, episodes: int, seed: int) -> dict[str, jax.Array]:
+def _rollout(act, params, env: NavEnv, episodes: int, seed: int) -> dict[str, jax.Array]:
     @jax.jit
-    def run(keys):
+    def run(params, keys):
         state = jax.vmap(env.reset)(keys)
         zero = jnp.zeros(episodes)
         acc0 = {k: zero for k in EPISODE_FIELDS}
 
         def step(carry, _):
             state, alive, acc = carry
-            nxt = jax.vmap(env.step)(state, policy(state.obs))
+            nxt = jax.vmap(env.step)(state, act(params, state.obs))
             m = nxt.metrics
             acc = {
                 "return": acc["return"] + alive * nxt.reward,
@@ -68,7 +74,7 @@ def _rollout(policy, env: NavEnv, episodes: int, seed: int) -> dict[str, jax.Arr
         return acc
 
     keys = jax.vmap(lambda i: jax.random.fold_in(jax.random.key(seed), i))(jnp.arange(episodes))
-    return run(keys)
+    return run(params, keys)
 
 
 def wilson(successes: float, n: int, z: float = 1.96) -> tuple[float, float]:
@@ -166,7 +172,7 @@ def main(argv: list[str] | None = None) -> int:
         for n in args.obstacles:
             if n < 0:
                 raise ConfigError(f"--obstacles {n}: must be at least 0")
-            table[str(n)] = summarize(rollout_episodes(jax.vmap(policy), env_cfg, n, args.episodes, args.seed))
+            table[str(n)] = summarize(rollout_episodes(policy, env_cfg, n, args.episodes, args.seed))
         print(format_table(table))
         if args.json:
             with open(args.json, "w") as f:

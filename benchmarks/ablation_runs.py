@@ -20,9 +20,8 @@ from pathlib import Path
 
 os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", "/tmp/jaxnav_jit_cache")
 
-from jaxnav import checkpoint  # noqa: E402
+from jaxnav import checkpoint, train  # noqa: E402
 from jaxnav import config as config_lib  # noqa: E402
-from jaxnav import train  # noqa: E402
 
 VARIANTS = ("vanilla_ppo", "ppo_dsc", "ppo_dsc_safe")
 
@@ -56,7 +55,8 @@ def main() -> None:
         rc = train.main(argv)
         dst = out / f"{variant}_{n}"
         shutil.rmtree(dst, ignore_errors=True)
-        checkpoint.export_policy(run_dir, dst, note=f"Table I ablation row {variant}, {n} obstacles (benchmarks/ablation_runs.py)")
+        note = f"Table I ablation row {variant}, {n} obstacles (benchmarks/ablation_runs.py)"
+        checkpoint.export_policy(run_dir, dst, note=note)
         shutil.copy(run_dir / "metrics.jsonl", dst / "metrics.jsonl")
         print(f"[ablation] {variant} {n}: rc {rc}, {time.perf_counter() - t0:.1f} s", flush=True)
     print(f"[ablation] all {len(runs)} runs: {time.perf_counter() - t_start:.1f} s", flush=True)

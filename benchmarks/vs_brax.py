@@ -114,8 +114,10 @@ def main() -> None:
     ratio = ours["steps_per_s"] / theirs["steps_per_s"]
     print()
     print_table([ours, theirs], ["trainer", "params", "steps_per_s"])
-    print(f"jaxnav / brax steps/s: {ratio:.2f}  (num_envs {cfg.ppo.num_envs}, unroll {cfg.ppo.unroll_length}, "
-          f"{cfg.ppo.num_minibatches} minibatches x {cfg.ppo.update_epochs} epochs)")
+    print(
+        f"jaxnav / brax steps/s: {ratio:.2f}  (num_envs {cfg.ppo.num_envs}, unroll {cfg.ppo.unroll_length}, "
+        f"{cfg.ppo.num_minibatches} minibatches x {cfg.ppo.update_epochs} epochs)"
+    )
     write_json(
         args.json,
         dict(

@@ -54,6 +54,18 @@ def test_evaluation_matches_a_plain_python_loop(policy):
         assert [k for k in ("success", "collision", "abnormal", "timeout") if res[k][i]] == outcome
 
 
+def test_policy_parameters_are_an_argument_of_the_rollout(policy):
+    """A Policy's parameters enter the jitted rollout as data: the same results as the closure
+    path, and another parameter set changes them (they are not baked into the program)."""
+    kw = dict(env_config=policy.env_config, num_obstacles=20, episodes=3, seed=7)
+    as_data = rollout_episodes(policy, **kw)
+    closed = rollout_episodes(jax.vmap(policy), **kw)
+    for k in as_data:
+        np.testing.assert_allclose(as_data[k], closed[k], rtol=1e-5, atol=1e-4)
+    other = Policy(jax.tree.map(lambda x: -x, policy.params), policy.net, policy.config)
+    assert not np.allclose(rollout_episodes(other, **kw)["return"], as_data["return"])
+
+
 def test_summary_fields_and_wilson_interval():
     lo, hi = wilson(90, 100)
     assert lo == pytest.approx(0.8256, abs=1e-3) and hi == pytest.approx(0.9448, abs=1e-3)

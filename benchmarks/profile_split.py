@@ -8,7 +8,8 @@ each covering one iteration's worth of work (`unroll_length` steps of `num_envs`
 
     physics    controller + MJX substeps only
     env        VecNavEnv steps with random actions: physics + LiDAR + reward + auto-reset
-    rollout    the trainer's rollout: env + policy forwards (obs and final_obs) + sampling
+    rollout    the trainer's rollout: env + one policy forward per step (+ V(final_obs) of
+               truncated envs) + sampling
     iteration  rollout + GAE + PPO update + dual step
 
 and reports the split: LiDAR/reward/reset = env - physics, policy forward = rollout - env,

@@ -20,7 +20,7 @@ git log --oneline -1
 if [ "${SKIP_NET:-1}" != 1 ]; then
   timeout 120 python -m benchmarks.network_variants --variants mlp shifted folded folded-bf16 --json "$OUT/net.json"
 fi
-timeout $((TRAIN_MIN * 60 + 90)) python -m jaxnav.train --config configs/paper.yaml --run-dir $RUN \
+timeout "$(python3 -c "print(int($TRAIN_MIN * 60 + 90))")" python -m jaxnav.train --config configs/paper.yaml --run-dir $RUN \
   --stop-after-minutes "$TRAIN_MIN" seed="$SEED" \
   curriculum.0.env_steps="$S0" curriculum.1.env_steps="$S1" curriculum.2.env_steps="$S2" $EXTRA
 python - <<PY

@@ -1,10 +1,12 @@
 """Write results/paper/table1.md and table1.json: our Table I rows beside the paper's.
 
-    python -m benchmarks.paper_table --row "Ours (Full)" RUN_DIR EVAL_JSON [--row ...] --card "one H200"
+    python -m benchmarks.paper_table --row "Ours (Full)" RUN_DIR EVAL_JSON [CARD] [--row ...] --card "one H200"
 
-Each `--row NAME RUN EVAL` names a trained run (its config.yaml and metrics.jsonl give the
-env steps, wall-clock and parameter count) and the JSON that `python -m jaxnav.evaluate --json`
-wrote for it. Rows of Table I without a run are listed with the paper's numbers only.
+Each `--row NAME RUN EVAL [CARD]` names a trained run (its config.yaml and metrics.jsonl give
+the env steps, wall-clock and parameter count), the JSON that `python -m jaxnav.evaluate
+--json` wrote for it and, where it differs from `--card`, the GPU it trained on. `--append`
+keeps the rows already in table1.json (a row of the same name is replaced). Rows of Table I
+without a run are listed with the paper's numbers only.
 """
 
 from __future__ import annotations
@@ -59,10 +61,10 @@ def markdown(rows: list[dict]) -> str:
     out = [
         "| method | DSC | Safe RL | curriculum | params | env steps | train wall-clock | card | "
         + " | ".join(f"SR ({d}) ours [95% CI] / paper" for d in DENSITIES)
-        + " | collision rate (300) | cost rate (300) |",
+        + " | collision (300) | timeout (300) | abnormal (300) | cost rate (300) |",
         "| --- | :-: | :-: | :-: | ---: | ---: | ---: | --- | "
         + " | ".join("---" for _ in DENSITIES)
-        + " | --- | --- |",
+        + " | --- | --- | --- | --- |",
     ]
     mark = {True: "yes", False: "no"}
     done = {r["paper_row"] for r in rows}
@@ -77,7 +79,11 @@ def markdown(rows: list[dict]) -> str:
             f"| {r['method']} | {mark[r['dsc']]} | {mark[r['safe']]} | {mark[bool(r['curriculum'])]} | "
             f"{r['params']:,} | {r['env_steps'] / 1e6:.0f}M | {r['train_wall_s'] / 60:.1f} min | {r['card']} | "
             + " | ".join(srs)
-            + f" | {fmt_rate(ev300, 'collision_rate') if ev300 else '-'} | "
+            + "".join(
+                f" | {fmt_rate(ev300, k) if ev300 else '-'}"
+                for k in ("collision_rate", "timeout_rate", "abnormal_rate")
+            )
+            + " | "
             + (f"{ev300['cost_rate']:.4f}" if ev300 else "-")
             + " |"
         )
@@ -87,19 +93,28 @@ def markdown(rows: list[dict]) -> str:
             out.append(
                 f"| {name} (not trained here) | {mark[dsc]} | {mark[safe]} | {mark[cur]} | {params:,} | - | - | - | "
                 + " | ".join(f"- / {sr[d]}" for d in DENSITIES)
-                + " | - | - |"
+                + " | - | - | - | - |"
             )
     return "\n".join(out) + "\n"
 
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--row", nargs=3, action="append", metavar=("NAME", "RUN", "EVAL_JSON"), required=True)
-    p.add_argument("--card", required=True, help="the GPU the runs trained on")
+    p.add_argument("--row", nargs="+", action="append", metavar="NAME RUN EVAL_JSON [CARD]", required=True)
+    p.add_argument("--card", required=True, help="the GPU the runs trained on (unless a row names its own)")
+    p.add_argument("--append", action="store_true", help="keep the rows already in OUT/table1.json")
     p.add_argument("--out", default="results/paper")
     args = p.parse_args()
-    rows = [row_of(n, Path(r), Path(e), args.card) for n, r, e in args.row]
+    for r in args.row:
+        if len(r) not in (3, 4):
+            p.error(f"--row takes NAME RUN EVAL_JSON [CARD], got {r}")
+    new = [row_of(r[0], Path(r[1]), Path(r[2]), r[3] if len(r) == 4 else args.card) for r in args.row]
     out = Path(args.out)
+    old = (
+        json.loads((out / "table1.json").read_text())["rows"] if args.append and (out / "table1.json").exists() else []
+    )
+    names = {r["method"] for r in new}
+    rows = [r for r in old if r["method"] not in names] + new
     out.mkdir(parents=True, exist_ok=True)
     table = {"rows": rows, "paper": {k: v[3] for k, v in PAPER.items()}}
     (out / "table1.json").write_text(json.dumps(table, indent=2))

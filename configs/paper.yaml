@@ -7,7 +7,6 @@ env:
   num_obstacles: 300
   max_obstacles: 300
   max_speed: 4.0
-  height_weight: 5.0   # lambda_h: see jaxnav/env.py (altitude is blind above 2 m)
 network:
   dsc: true
 ppo:
@@ -19,7 +18,7 @@ ppo:
   entropy_coef: 0.01
   safe: true
   cost_limit: 0.02
-  lambda_lr: 0.2
+  lambda_lr: 0.05
 curriculum:
   - {num_obstacles: 100, env_steps: 100000000}
   - {num_obstacles: 200, env_steps: 100000000}

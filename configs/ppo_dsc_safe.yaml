@@ -6,7 +6,6 @@ env:
   num_obstacles: 300   # one model per density: override with env.num_obstacles=100 / 200
   max_obstacles: 300
   max_speed: 4.0
-  height_weight: 5.0   # lambda_h: see jaxnav/env.py (altitude is blind above 2 m)
 network:
   dsc: true
 ppo:
@@ -18,4 +17,4 @@ ppo:
   entropy_coef: 0.01
   safe: true
   cost_limit: 0.02
-  lambda_lr: 0.2
+  lambda_lr: 0.05

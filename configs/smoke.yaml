@@ -9,7 +9,6 @@ env:
   max_episode_seconds: 20.0
   policy_substeps: 8  # 25 Hz: twice the time per decision, so the short run learns
   vel_weight: 0.5     # the default 0.25 is per 50 Hz step: same weight per second
-  height_weight: 1.0  # what the smoke run was tuned with
   forest:
     min_start_goal_distance: 8.0
   lidar:
@@ -27,4 +26,3 @@ ppo:
   learning_rate: 0.001
   safe: true
   cost_limit: 0.05  # what the smoke run was tuned with; 20 sparse obstacles cost little anyway
-  lambda_lr: 0.05

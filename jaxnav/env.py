@@ -43,12 +43,12 @@ class EnvConfig:
     # -50 events and the cost constraint stay on its scale. Scale it with dt if you change it.
     vel_weight: float = param(0.25, lo=0.0)
     safety_weight: float = param(1.0, lo=0.0)
-    # lambda_h = 5, not 1: above 2 m the -30 deg beams no longer reach the ground, so the policy
-    # cannot see its altitude. At 1 the paper model cruised at about 2.5 m (fewer obstacles
-    # reach that high) and drifted past 3 m in 9% of episodes at 300 obstacles; and climbing out
-    # (height penalty ~17 plus the -20 abnormal event) was cheaper than a -50 collision. At 5 the
-    # climb costs more than a collision.
-    height_weight: float = param(5.0, lo=0.0, doc="lambda_h")
+    # lambda_h: 1. Above 2 m the -30 deg beams no longer reach the ground, so the policy cannot
+    # see its altitude: the shipped model cruises at ~2.5 m (fewer cylinders reach that high) and
+    # drifts past 3 m ("abnormal") in ~9% of episodes at 300 obstacles. lambda_h = 5 removed
+    # those endings but they became timeouts and success at 300 fell (0.81 -> 0.76, with other
+    # changes; results/paper/README.md), so 1 stays the default.
+    height_weight: float = param(1.0, lo=0.0, doc="lambda_h")
     smooth_weight: float = param(1.0, lo=0.0, doc="lambda_s")
     safety_eps: float = param(0.1, lo=0.0, lo_open=True, unit="m", doc="clip floor inside log")
     success_reward: float = param(100.0, lo=0.0)

@@ -97,3 +97,32 @@ def test_clearance_to_obstacles():
 def test_bad_config_names_the_field(kwargs, field):
     with pytest.raises(ConfigError, match=field):
         forest.ForestConfig(**kwargs)
+
+
+def test_feasibility_check_sees_a_wall_and_a_gap_in_it():
+    """benchmarks.forest_feasibility (the bound on any policy's success) must find a wall of
+    touching cylinders impassable, a gap wider than the drone passable, and a low wall passable
+    above its top."""
+    from types import SimpleNamespace
+
+    from benchmarks.forest_feasibility import connected
+
+    ys = np.arange(-20.0, 20.01, 0.5)
+    xy = np.stack([np.zeros_like(ys), ys], -1)
+
+    def world(active, height):
+        return SimpleNamespace(
+            xy=xy[None],
+            radius=np.full((1, len(ys)), 0.3),
+            height=np.full((1, len(ys)), height),
+            active=active[None],
+            start=np.array([[-10.0, 0.0, 1.5]]),
+            goal=np.array([[10.0, 0.0, 1.5]]),
+        )
+
+    wall = np.ones(len(ys), bool)
+    gap = wall & (np.abs(ys) > 0.6)  # removes the cylinders at y = -0.5, 0, 0.5: a 1.3 m opening
+    kw = dict(need=0.2, half=19.8, cell=0.05)
+    assert not connected(world(wall, 4.0), 0, z=1.3, **kw)
+    assert connected(world(gap, 4.0), 0, z=1.3, **kw)
+    assert connected(world(wall, 1.0), 0, z=1.3, **kw)  # the wall is lower than the flight

@@ -48,9 +48,9 @@ class PPOConfig:
     normalize_advantage: bool = param(True)
     safe: bool = param(True, doc="PPO-Lagrangian; False is plain PPO")
     lambda_init: float = param(0.0, lo=0.0)
-    # 0.2, not 0.05: at 0.05 lambda rose ~4e-4 per iteration and the cost at 300 obstacles
-    # stayed 1.5x over the limit through a whole stage (results/paper/metrics_full_s1.jsonl).
-    lambda_lr: float = param(0.2, lo=0.0, doc="eta of the dual step")
+    # 0.05: lambda rises ~4e-4 per iteration at 300 obstacles. 0.2 (tried with lambda_h = 5)
+    # held the cost at the limit but the policy got more timid (more timeouts at 300).
+    lambda_lr: float = param(0.05, lo=0.0, doc="eta of the dual step")
     # The paper gives no d_limit. At 0.05 the measured cost per step of the paper config
     # (0.012-0.04) never exceeded it and lambda stayed 0 for a whole curriculum run; at 0.02 it
     # binds from 200 obstacles on and halved the collisions at 300 (results/paper/README.md).

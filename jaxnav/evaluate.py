@@ -18,6 +18,9 @@ import numpy as np
 from jaxnav.env import EnvConfig, NavEnv
 
 EPISODE_FIELDS = ("return", "cost", "length", "success", "collision", "abnormal", "timeout")
+# Why an episode ended badly, read off its last state: a partition of "collision" (ground first,
+# then boundary, else a cylinder) and of "abnormal" (above max_altitude, else tilt / non-finite).
+CAUSE_FIELDS = ("collision_ground", "collision_boundary", "collision_obstacle", "abnormal_altitude", "abnormal_tilt")
 
 
 def rollout_episodes(
@@ -53,17 +56,31 @@ def _rollout(act, params, env: NavEnv, episodes: int, seed: int) -> dict[str, ja
     def run(params, keys):
         state = jax.vmap(env.reset)(keys)
         zero = jnp.zeros(episodes)
-        acc0 = {k: zero for k in EPISODE_FIELDS}
+        acc0 = {k: zero for k in EPISODE_FIELDS + CAUSE_FIELDS}
+        cfg = env.config
+        half = cfg.forest.arena_half_size - cfg.quadrotor.collision_radius
 
         def step(carry, _):
             state, alive, acc = carry
             nxt = jax.vmap(env.step)(state, act(params, state.obs))
             m = nxt.metrics
+            pos = nxt.pipeline_state.qpos[:, :3]
+            ground = m["collision"] * (pos[:, 2] < cfg.ground_altitude)
+            boundary = (m["collision"] - ground) * (jnp.max(jnp.abs(pos[:, :2]), axis=-1) > half)
+            high = m["abnormal"] * (pos[:, 2] > cfg.max_altitude)
+            causes = {
+                "collision_ground": ground,
+                "collision_boundary": boundary,
+                "collision_obstacle": m["collision"] - ground - boundary,
+                "abnormal_altitude": high,
+                "abnormal_tilt": m["abnormal"] - high,
+            }
             acc = {
                 "return": acc["return"] + alive * nxt.reward,
                 "cost": acc["cost"] + alive * nxt.info["cost"],
                 "length": acc["length"] + alive,
                 **{k: acc[k] + alive * m[k] for k in ("success", "collision", "abnormal", "timeout")},
+                **{k: acc[k] + alive * v for k, v in causes.items()},
             }
             alive = alive * (1.0 - nxt.done)
             return (nxt, alive, acc), None
@@ -105,6 +122,11 @@ def summarize(results: dict[str, np.ndarray]) -> dict:
         k = float(np.sum(results[key]))
         out[name] = k / n
         out["ci95"][name] = wilson(k, n)
+    for key in CAUSE_FIELDS:
+        if key in results:
+            k = float(np.sum(results[key]))
+            out[f"{key}_rate"] = k / n
+            out["ci95"][f"{key}_rate"] = wilson(k, n)
     for name, key in (("average_return", "return"), ("average_episode_length", "length"), ("episode_cost", "cost")):
         out[name] = float(np.mean(results[key]))
         out["ci95"][name] = _mean_ci(results[key])
@@ -174,6 +196,10 @@ def main(argv: list[str] | None = None) -> int:
                 raise ConfigError(f"--obstacles {n}: must be at least 0")
             table[str(n)] = summarize(rollout_episodes(policy, env_cfg, n, args.episodes, args.seed))
         print(format_table(table))
+        for n, row in table.items():
+            print(
+                f"{n:>9} obstacles, endings by cause: " + ", ".join(f"{k} {row[k + '_rate']:.4f}" for k in CAUSE_FIELDS)
+            )
         if args.json:
             with open(args.json, "w") as f:
                 json.dump(table, f, indent=2)

@@ -10,7 +10,7 @@ from jaxnav import render
 from jaxnav.agents.networks import make_network
 from jaxnav.checkpoint import Policy
 from jaxnav.env import NavEnv
-from jaxnav.evaluate import COLUMNS, evaluation_config, main, rollout_episodes, summarize, wilson
+from jaxnav.evaluate import CAUSE_FIELDS, COLUMNS, evaluation_config, main, rollout_episodes, summarize, wilson
 from jaxnav.train import train
 
 TINY = [
@@ -52,6 +52,18 @@ def test_evaluation_matches_a_plain_python_loop(policy):
         assert res["cost"][i] == pytest.approx(cost, rel=1e-4, abs=1e-4)
         outcome = [k for k in ("success", "collision", "abnormal", "timeout") if float(s.metrics[k])]
         assert [k for k in ("success", "collision", "abnormal", "timeout") if res[k][i]] == outcome
+        causes = [k for k in CAUSE_FIELDS if res[k][i]]
+        assert len(causes) == int(res["collision"][i] + res["abnormal"][i])
+        for k in causes:
+            assert res[k.split("_")[0]][i] == 1.0
+        pos = s.pipeline_state.qpos[:3]
+        if res["collision"][i]:
+            hit = (
+                "ground" if pos[2] < cfg.ground_altitude else "boundary" if np.abs(pos[:2]).max() > 19.8 else "obstacle"
+            )
+            assert causes == [f"collision_{hit}"]
+        if res["abnormal"][i]:
+            assert causes == ["abnormal_altitude" if pos[2] > cfg.max_altitude else "abnormal_tilt"]
 
 
 def test_policy_parameters_are_an_argument_of_the_rollout(policy):

@@ -30,7 +30,7 @@ def rollout_episodes(
     episodes: int,
     seed: int = 0,
 ) -> dict[str, np.ndarray]:
-    """Per-episode results ([episodes] arrays, see EPISODE_FIELDS) of a deterministic policy.
+    """Per-episode results ([episodes] arrays, EPISODE_FIELDS and CAUSE_FIELDS) of a policy.
 
     policy: obs [E, 157] -> action [E, 3] in [-1, 1], traceable by jax; a `checkpoint.Policy`
     (batched natively) has its parameters passed into the jitted rollout as an argument, so

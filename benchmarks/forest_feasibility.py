@@ -17,18 +17,16 @@ import argparse
 import json
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 from scipy import ndimage
 
 from jaxnav.env import EnvConfig, NavEnv
-from jaxnav.evaluate import evaluation_config
+from jaxnav.evaluate import evaluation_config, evaluation_keys
 
 
 def forests(num_obstacles: int, episodes: int, seed: int = 0, env_config: EnvConfig | None = None):
     env = NavEnv(evaluation_config(env_config or EnvConfig(), num_obstacles))
-    keys = jax.vmap(lambda i: jax.random.fold_in(jax.random.key(seed), i))(jnp.arange(episodes))
-    f = jax.jit(jax.vmap(lambda k: env.reset(k).info["forest"]))(keys)
+    f = jax.jit(jax.vmap(lambda k: env.reset(k).info["forest"]))(evaluation_keys(seed, episodes))
     return env.config, jax.tree.map(np.asarray, f)
 
 

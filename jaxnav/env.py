@@ -205,15 +205,12 @@ class NavEnv(Env):
 
         # Events, most severe first: a collision wins over an abnormal state over success.
         half = cfg.forest.arena_half_size - cfg.quadrotor.collision_radius
-        collision = (
-            (forest.clearance_to_obstacles(world, pos) < cfg.quadrotor.collision_radius)
-            | (pos[2] < cfg.ground_altitude)
-            | (jnp.max(jnp.abs(pos[:2])) > half)
-        )
+        low = pos[2] < cfg.ground_altitude
+        out = jnp.max(jnp.abs(pos[:2])) > half
+        collision = (forest.clearance_to_obstacles(world, pos) < cfg.quadrotor.collision_radius) | low | out
         upright = quat_to_mat(quat)[2, 2]
-        abnormal = ~collision & (
-            (pos[2] > cfg.max_altitude) | (upright < jnp.cos(jnp.deg2rad(cfg.max_tilt_deg))) | ~finite
-        )
+        high = pos[2] > cfg.max_altitude
+        abnormal = ~collision & (high | (upright < jnp.cos(jnp.deg2rad(cfg.max_tilt_deg))) | ~finite)
         success = ~collision & ~abnormal & (jnp.linalg.norm(world.goal - pos) < cfg.goal_radius)
         terminated = collision | abnormal | success
         steps = info["steps"] + 1
@@ -232,6 +229,15 @@ class NavEnv(Env):
         )
         cost = self._cost(obstacles, collision.astype(jnp.float32))
         flags = {"success": success, "collision": collision, "abnormal": abnormal, "timeout": timeout}
+        # The same endings by cause: a partition of collision (ground first, then the boundary,
+        # else a cylinder) and of abnormal (too high, else tilted or non-finite).
+        flags |= {
+            "collision_ground": low,
+            "collision_boundary": out & ~low,
+            "collision_obstacle": collision & ~low & ~out,
+            "abnormal_altitude": abnormal & high,
+            "abnormal_tilt": abnormal & ~high,
+        }
         metrics = {**{k: v.astype(jnp.float32) for k, v in flags.items()}, **terms, "cost": cost}
         info = {
             **info,
@@ -295,11 +301,13 @@ class NavEnv(Env):
         return collision + cfg.cost_margin_weight * margin
 
 
+CAUSE_FIELDS = ("collision_ground", "collision_boundary", "collision_obstacle", "abnormal_altitude", "abnormal_tilt")
 METRIC_KEYS = (
     "success",
     "collision",
     "abnormal",
     "timeout",
+    *CAUSE_FIELDS,
     "r_vel",
     "r_safety",
     "r_height",

@@ -15,12 +15,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxnav.env import EnvConfig, NavEnv
+from jaxnav.env import CAUSE_FIELDS, EnvConfig, NavEnv
 
 EPISODE_FIELDS = ("return", "cost", "length", "success", "collision", "abnormal", "timeout")
-# Why an episode ended badly, read off its last state: a partition of "collision" (ground first,
-# then boundary, else a cylinder) and of "abnormal" (above max_altitude, else tilt / non-finite).
-CAUSE_FIELDS = ("collision_ground", "collision_boundary", "collision_obstacle", "abnormal_altitude", "abnormal_tilt")
+ENDINGS = ("success", "collision", "abnormal", "timeout", *CAUSE_FIELDS)  # 0/1 at an episode's last step
 
 
 def rollout_episodes(
@@ -57,30 +55,16 @@ def _rollout(act, params, env: NavEnv, episodes: int, seed: int) -> dict[str, ja
         state = jax.vmap(env.reset)(keys)
         zero = jnp.zeros(episodes)
         acc0 = {k: zero for k in EPISODE_FIELDS + CAUSE_FIELDS}
-        cfg = env.config
-        half = cfg.forest.arena_half_size - cfg.quadrotor.collision_radius
 
         def step(carry, _):
             state, alive, acc = carry
             nxt = jax.vmap(env.step)(state, act(params, state.obs))
             m = nxt.metrics
-            pos = nxt.pipeline_state.qpos[:, :3]
-            ground = m["collision"] * (pos[:, 2] < cfg.ground_altitude)
-            boundary = (m["collision"] - ground) * (jnp.max(jnp.abs(pos[:, :2]), axis=-1) > half)
-            high = m["abnormal"] * (pos[:, 2] > cfg.max_altitude)
-            causes = {
-                "collision_ground": ground,
-                "collision_boundary": boundary,
-                "collision_obstacle": m["collision"] - ground - boundary,
-                "abnormal_altitude": high,
-                "abnormal_tilt": m["abnormal"] - high,
-            }
             acc = {
                 "return": acc["return"] + alive * nxt.reward,
                 "cost": acc["cost"] + alive * nxt.info["cost"],
                 "length": acc["length"] + alive,
-                **{k: acc[k] + alive * m[k] for k in ("success", "collision", "abnormal", "timeout")},
-                **{k: acc[k] + alive * v for k, v in causes.items()},
+                **{k: acc[k] + alive * m[k] for k in ENDINGS},
             }
             alive = alive * (1.0 - nxt.done)
             return (nxt, alive, acc), None
@@ -90,8 +74,12 @@ def _rollout(act, params, env: NavEnv, episodes: int, seed: int) -> dict[str, ja
         )
         return acc
 
-    keys = jax.vmap(lambda i: jax.random.fold_in(jax.random.key(seed), i))(jnp.arange(episodes))
-    return run(params, keys)
+    return run(params, evaluation_keys(seed, episodes))
+
+
+def evaluation_keys(seed: int, episodes: int) -> jax.Array:
+    """The reset keys of evaluation episodes 0..episodes-1: episode i's is fold_in(key(seed), i)."""
+    return jax.vmap(lambda i: jax.random.fold_in(jax.random.key(seed), i))(jnp.arange(episodes))
 
 
 def wilson(successes: float, n: int, z: float = 1.96) -> tuple[float, float]:
@@ -113,20 +101,11 @@ def summarize(results: dict[str, np.ndarray]) -> dict:
     """Episode results -> the metrics table of one density, each with a 95% interval."""
     n = len(results["return"])
     out: dict = {"episodes": n, "ci95": {}}
-    for name, key in (
-        ("success_rate", "success"),
-        ("collision_rate", "collision"),
-        ("timeout_rate", "timeout"),
-        ("abnormal_rate", "abnormal"),
-    ):
+    # The four outcomes are required; their causes are optional for results built elsewhere.
+    for key in ENDINGS[:4] + tuple(k for k in CAUSE_FIELDS if k in results):
         k = float(np.sum(results[key]))
-        out[name] = k / n
-        out["ci95"][name] = wilson(k, n)
-    for key in CAUSE_FIELDS:
-        if key in results:
-            k = float(np.sum(results[key]))
-            out[f"{key}_rate"] = k / n
-            out["ci95"][f"{key}_rate"] = wilson(k, n)
+        out[f"{key}_rate"] = k / n
+        out["ci95"][f"{key}_rate"] = wilson(k, n)
     for name, key in (("average_return", "return"), ("average_episode_length", "length"), ("episode_cost", "cost")):
         out[name] = float(np.mean(results[key]))
         out["ci95"][name] = _mean_ci(results[key])
@@ -168,7 +147,7 @@ def main(argv: list[str] | None = None) -> int:
     import json
     import sys
 
-    from jaxnav.checkpoint import load_policy
+    from jaxnav.checkpoint import DETERMINISTIC, load_policy
     from jaxnav.configlib import ConfigError
 
     p = argparse.ArgumentParser(
@@ -179,7 +158,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--episodes", type=int, default=1024, help="episodes per density (fixed seeds)")
     p.add_argument("--seed", type=int, default=0, help="seed of the evaluation forests")
     p.add_argument("--max-speed", type=float, help="override the env's max_speed (m/s)")
-    p.add_argument("--action", choices=("mean", "mode"), default="mean", help="deterministic action: Beta mean or mode")
+    p.add_argument("--action", choices=DETERMINISTIC, default="mean", help="deterministic action: Beta mean or mode")
     p.add_argument("--json", help="write the table as JSON here")
     p.add_argument("--video", help="render one episode per density to FILE.mp4 (FILE-<obstacles>.mp4 if several)")
     args = p.parse_args(argv)

@@ -6,7 +6,8 @@ For each variant: forward samples/s on the rollout batch and update samples/s (g
 over minibatches of --batch), median of --reps timed calls after a warm-up, compile time apart.
 Variants: `shifted` (jaxnav's convs as shifted slices + matmul, f32), `shifted-bf16` (the same
 in bfloat16), `folded` / `folded-bf16` (elevation folded into channels, each layer one matmul
-over azimuth patches with a kernel-built structured weight), `flax-conv` (flax nn.Conv with
+over azimuth patches with a kernel-built structured weight), `hybrid` / `hybrid-bf16` (folded
+standard convs, shifted depthwise convs), `flax-conv` (flax nn.Conv with
 feature_group_count for the depthwise layers),
 `mlp` (an MLP of about the same parameter count: the ceiling).
 """
@@ -71,7 +72,7 @@ def make(variant: str):
         net = ActorCritic(NetworkConfig())
         return _Patched(net, original)
     dtype = "bfloat16" if variant.endswith("bf16") else "float32"
-    impl = "folded" if variant.startswith("folded") else "shifted"
+    impl = variant.removesuffix("-bf16")
     return ActorCritic(NetworkConfig(compute_dtype=dtype, conv_impl=impl))
 
 
@@ -93,7 +94,7 @@ def main() -> None:
     p.add_argument("--batch", type=int, default=32768, help="minibatch size")
     p.add_argument("--minibatches", type=int, default=8)
     p.add_argument("--reps", type=int, default=3)
-    variants = ["shifted", "shifted-bf16", "folded", "folded-bf16", "flax-conv", "mlp"]
+    variants = ["shifted", "shifted-bf16", "folded", "folded-bf16", "hybrid", "hybrid-bf16", "flax-conv", "mlp"]
     p.add_argument("--variants", nargs="+", default=variants)
     p.add_argument("--json", default=None)
     args = p.parse_args()

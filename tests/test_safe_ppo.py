@@ -129,23 +129,24 @@ def test_azimuth_padding_is_circular():
     np.testing.assert_allclose(jnp.roll(y, 1, axis=1), y_rolled, atol=1e-5)
 
 
+@pytest.mark.parametrize("impl", ["folded", "hybrid"])
 @pytest.mark.parametrize("dsc", [True, False])
-def test_folded_convs_equal_shifted_convs_with_the_same_params(dsc):
-    """The two lowerings share one parameter tree and compute the same function and gradient."""
+def test_conv_lowerings_compute_the_same_function_with_the_same_params(dsc, impl):
+    """Every lowering shares one parameter tree and computes the same function and gradient."""
     from jaxnav.agents.networks import ActorCritic
 
-    shifted, folded = (ActorCritic(NetworkConfig(dsc=dsc, conv_impl=impl)) for impl in ("shifted", "folded"))
+    shifted, other = (ActorCritic(NetworkConfig(dsc=dsc, conv_impl=i)) for i in ("shifted", impl))
     obs = jax.random.uniform(jax.random.key(1), (16, 157))
     params = shifted.init(jax.random.key(0), obs)["params"]
-    assert jax.tree.structure(params) == jax.tree.structure(folded.init(jax.random.key(0), obs)["params"])
+    assert jax.tree.structure(params) == jax.tree.structure(other.init(jax.random.key(0), obs)["params"])
 
     def out(net, p):
         dist, v, c = net.apply({"params": p}, obs)
         return dist.alpha.sum() + (v * obs[:, 20]).sum() + (c * obs[:, 40]).sum()
 
-    f_shifted, f_folded = (jax.jit(lambda p, n=n: out(n, p)) for n in (shifted, folded))
-    np.testing.assert_allclose(f_folded(params), f_shifted(params), rtol=1e-5)
-    ga, gb = (jax.jit(jax.grad(f))(params) for f in (f_shifted, f_folded))
+    f_shifted, f_other = (jax.jit(lambda p, n=n: out(n, p)) for n in (shifted, other))
+    np.testing.assert_allclose(f_other(params), f_shifted(params), rtol=1e-5)
+    ga, gb = (jax.jit(jax.grad(f))(params) for f in (f_shifted, f_other))
     for a, b in zip(jax.tree.leaves(ga), jax.tree.leaves(gb), strict=True):
         np.testing.assert_allclose(b, a, rtol=1e-4, atol=1e-5)
 

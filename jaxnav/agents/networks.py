@@ -49,10 +49,11 @@ class NetworkConfig:
     beta_init: float = param(3.0, lo=1.0, lo_open=True)
     compute_dtype: str = param("float32", choices=("float32", "bfloat16"), doc="matmul/conv dtype; params stay f32")
     activation: str = param("elu", choices=("elu", "relu", "tanh", "silu"))
-    # Same parameters, two lowerings: "shifted" (im2col over both axes, depthwise as shifted
-    # multiply-adds) and "folded" (elevation folded into channels: every layer is one matmul
-    # over azimuth patches with a structured weight built from the kernel). See benchmarks/.
-    conv_impl: str = param("folded", choices=("shifted", "folded"))
+    # Same parameters, three lowerings: "shifted" (im2col over both axes, depthwise as shifted
+    # multiply-adds), "folded" (elevation folded into channels: every layer is one matmul over
+    # azimuth patches with a structured weight built from the kernel) and "hybrid" (folded
+    # standard convs, shifted depthwise ones: no [B, 9, 1280] patch tensor). See benchmarks/.
+    conv_impl: str = param("folded", choices=("shifted", "folded", "hybrid"))
 
     def __post_init__(self) -> None:
         validate(self)
@@ -166,11 +167,12 @@ class LidarEncoder(nn.Module):
     def __call__(self, scan: jax.Array) -> jax.Array:
         act = ACTIVATIONS[self.cfg.activation]
         dt = jnp.dtype(self.cfg.compute_dtype)
-        folded = self.cfg.conv_impl == "folded"
+        folded = self.cfg.conv_impl in ("folded", "hybrid")
+        folded_dw = self.cfg.conv_impl == "folded"
         x = scan[..., None].astype(dt)
         for i, ((kernel, stride), ch) in enumerate(zip(CONV_LAYOUT, self.cfg.conv_channels, strict=True)):
             if i >= 2 and self.cfg.dsc:
-                x = DepthwiseConv(kernel, stride, dtype=dt, folded=folded, name=f"dsc{i + 1}_depthwise")(x)
+                x = DepthwiseConv(kernel, stride, dtype=dt, folded=folded_dw, name=f"dsc{i + 1}_depthwise")(x)
                 x = nn.Dense(ch, dtype=dt, name=f"dsc{i + 1}_pointwise")(x)
             else:
                 x = Conv(ch, kernel, stride, dtype=dt, folded=folded, name=f"conv{i + 1}")(x)

@@ -117,6 +117,17 @@ def test_network_matches_paper_size_and_ablation_is_larger():
     assert count_params(init_std(jax.random.key(0))) > 2 * n
 
 
+def test_mlp_encoder_is_the_same_size_and_reads_the_whole_scan():
+    """The brax-comparison network: within 1% of the conv network, every beam reaches the output."""
+    net, init = make_network(NetworkConfig(encoder="mlp"))
+    params = init(jax.random.key(0))
+    assert abs(count_params(params) - 143_176) / 143_176 < 0.01
+    assert "hidden" in params["encoder"] and "conv1" not in params["encoder"]
+    obs = jax.random.uniform(jax.random.key(1), (157,))
+    grad = jax.grad(lambda o: net.apply({"params": params}, o[None])[1].sum())(obs)
+    assert np.all(np.abs(np.asarray(grad[13:])) > 0)
+
+
 def test_azimuth_padding_is_circular():
     """Rotating the scan by one stride-aligned azimuth step rolls conv1's output: no seam."""
     from jaxnav.agents.networks import Conv

@@ -54,6 +54,11 @@ class NetworkConfig:
     # azimuth patches with a structured weight built from the kernel) and "hybrid" (folded
     # standard convs, shifted depthwise ones: no [B, 9, 1280] patch tensor). See benchmarks/.
     conv_impl: str = param("folded", choices=("shifted", "folded", "hybrid"))
+    # "mlp" replaces the conv stack by two dense layers of about the same parameter count (the
+    # LiDAR grid flattened): not the paper's network, but the like-for-like network for
+    # comparing trainers with brax's MLP PPO (benchmarks/vs_brax.py).
+    encoder: str = param("conv", choices=("conv", "mlp"))
+    mlp_hidden: int = param(336, lo=1, hi=8192, doc="hidden width of the mlp encoder")
 
     def __post_init__(self) -> None:
         validate(self)
@@ -182,6 +187,21 @@ class LidarEncoder(nn.Module):
         return nn.LayerNorm(name="embed_norm")(x.astype(jnp.float32))
 
 
+class MLPLidarEncoder(nn.Module):
+    """[B, 36, 4] proximities -> flattened -> dense -> [B, embed_dim] LayerNorm'd features."""
+
+    cfg: NetworkConfig
+
+    @nn.compact
+    def __call__(self, scan: jax.Array) -> jax.Array:
+        act = ACTIVATIONS[self.cfg.activation]
+        dt = jnp.dtype(self.cfg.compute_dtype)
+        x = scan.reshape(*scan.shape[:-2], -1).astype(dt)
+        x = act(nn.Dense(self.cfg.mlp_hidden, dtype=dt, name="hidden")(x))
+        x = nn.Dense(self.cfg.embed_dim, dtype=dt, name="embed")(x)
+        return nn.LayerNorm(name="embed_norm")(x.astype(jnp.float32))
+
+
 class ActorCritic(nn.Module):
     """obs [B, 157] -> (Beta policy, reward value [B], cost value [B])."""
 
@@ -195,7 +215,8 @@ class ActorCritic(nn.Module):
         act = ACTIVATIONS[self.cfg.activation]
         proprio = obs[..., :13]
         scan = obs[..., 13:].reshape(*obs.shape[:-1], self.num_azimuth, self.num_elevation)
-        lidar = LidarEncoder(self.cfg, name="encoder")(scan)
+        encoder = MLPLidarEncoder if self.cfg.encoder == "mlp" else LidarEncoder
+        lidar = encoder(self.cfg, name="encoder")(scan)
         state = nn.Dense(self.cfg.state_dim, name="state_embed")(proprio)
         h = jnp.concatenate([lidar, act(state)], axis=-1)
         for i, width in enumerate(self.cfg.trunk):

@@ -162,8 +162,9 @@ def test_cli_without_gpu_points_to_smoke(capsys):
     assert "No GPU" in out and "configs/smoke.yaml" in out and "hours" in out
 
 
-def test_smoke_training_improves_return_on_fixed_seeds(tmp_path):
-    cfg = C.load("configs/smoke.yaml")
+@pytest.mark.parametrize("dtype", ["float32", pytest.param("bfloat16", marks=pytest.mark.slow)])
+def test_smoke_training_improves_return_on_fixed_seeds(tmp_path, dtype):
+    cfg = C.load("configs/smoke.yaml", [f"network.compute_dtype={dtype}"])
     train(cfg, tmp_path / "smoke", quiet=True)
     trained = checkpoint.load_policy(tmp_path / "smoke")
     from jaxnav.agents.networks import make_network

@@ -7,7 +7,10 @@ called in-process, then exported policy-only (`checkpoint.export_policy`) with i
 metrics.jsonl into `<out>/<variant>_<n>/`. One process and a persistent compilation cache
 (`JAX_COMPILATION_CACHE_DIR`) mean one compile per variant: the density is data, so the three
 densities share the training program. `--budget-minutes` is shared out over the runs left, so a
-slow run cannot starve the rest (each run checkpoints and stops at its share).
+slow run cannot starve the rest (each run checkpoints and stops at its share). Exports hold
+the learner state too: `--continue-from DIR` resumes each `DIR/<variant>_<n>` found (warm:
+fresh envs, same learner) instead of starting it, so a row can grow over several GPU calls:
+give the first call the final `--iterations` and a `--budget-minutes`, later calls the same.
 """
 
 from __future__ import annotations
@@ -34,6 +37,7 @@ def main() -> None:
     p.add_argument("--budget-minutes", type=float, default=None, help="wall-clock for all runs together")
     p.add_argument("--out", default="/tmp/ablation")
     p.add_argument("--allow-cpu", action="store_true")
+    p.add_argument("--continue-from", default=None, help="folder of earlier exports to resume")
     p.add_argument("overrides", nargs="*", help="key=value overrides for every run")
     args = p.parse_args()
     out = Path(args.out)
@@ -44,19 +48,26 @@ def main() -> None:
         shutil.rmtree(run_dir, ignore_errors=True)
         cfg = config_lib.load(Path("configs") / f"{variant}.yaml", args.overrides)
         steps = args.iterations * cfg.ppo.num_envs * cfg.ppo.unroll_length
-        argv = ["--config", f"configs/{variant}.yaml", "--run-dir", str(run_dir), "--quiet"]
+        prev = Path(args.continue_from or "/nonexistent") / f"{variant}_{n}"
+        resume = prev.is_dir()
+        if resume:  # its own config.yaml: the first call's --iterations and overrides hold
+            shutil.copytree(prev, run_dir)
+            argv = ["--run-dir", str(run_dir), "--resume", "--quiet"]
+        else:
+            argv = ["--config", f"configs/{variant}.yaml", "--run-dir", str(run_dir), "--quiet"]
         if args.budget_minutes is not None:
             left = args.budget_minutes - (time.perf_counter() - t_start) / 60
             argv += ["--stop-after-minutes", f"{max(left / (len(runs) - i), 0.1):.3f}"]
         if args.allow_cpu:
             argv.append("--allow-cpu")
-        argv += [*args.overrides, f"total_env_steps={steps}", f"env.num_obstacles={n}"]
+        if not resume:
+            argv += [*args.overrides, f"total_env_steps={steps}", f"env.num_obstacles={n}"]
         t0 = time.perf_counter()
         rc = train.main(argv)
         dst = out / f"{variant}_{n}"
         shutil.rmtree(dst, ignore_errors=True)
         note = f"Table I ablation row {variant}, {n} obstacles (benchmarks/ablation_runs.py)"
-        checkpoint.export_policy(run_dir, dst, note=note)
+        checkpoint.export_policy(run_dir, dst, note=note, learner=True)
         shutil.copy(run_dir / "metrics.jsonl", dst / "metrics.jsonl")
         print(f"[ablation] {variant} {n}: rc {rc}, {time.perf_counter() - t0:.1f} s", flush=True)
     print(f"[ablation] all {len(runs)} runs: {time.perf_counter() - t_start:.1f} s", flush=True)

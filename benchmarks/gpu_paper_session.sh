@@ -7,6 +7,10 @@
 #   SKIP_NET=0   also run the encoder-layer benchmark first
 #   EVAL=1       evaluate on the GPU too (else evaluate the exported policy elsewhere)
 #   EXTRA        further key=value overrides
+#   FROM         a learner export (a run dir without env state, e.g. from an earlier call's
+#                tarball, committed or untracked in the working tree): continue it with
+#                --resume (its own config.yaml; STAGES, SEED and EXTRA are then ignored)
+# The tarball holds the policy and the learner state (about 2 MB): FROM for the next call.
 set -o pipefail
 OUT=${OUT:-/tmp/jaxnav_out}
 mkdir -p "$OUT"
@@ -20,12 +24,18 @@ git log --oneline -1
 if [ "${SKIP_NET:-1}" != 1 ]; then
   timeout 120 python -m benchmarks.network_variants --variants mlp shifted folded folded-bf16 --json "$OUT/net.json"
 fi
-timeout "$(python3 -c "print(int($TRAIN_MIN * 60 + 90))")" python -m jaxnav.train --config configs/paper.yaml --run-dir $RUN \
-  --stop-after-minutes "$TRAIN_MIN" seed="$SEED" \
-  curriculum.0.env_steps="$S0" curriculum.1.env_steps="$S1" curriculum.2.env_steps="$S2" $EXTRA
+LIMIT="$(python3 -c "print(int($TRAIN_MIN * 60 + 90))")"
+if [ -n "$FROM" ]; then
+  rm -rf $RUN && cp -r "$FROM" $RUN
+  timeout "$LIMIT" python -m jaxnav.train --run-dir $RUN --resume --stop-after-minutes "$TRAIN_MIN"
+else
+  timeout "$LIMIT" python -m jaxnav.train --config configs/paper.yaml --run-dir $RUN \
+    --stop-after-minutes "$TRAIN_MIN" seed="$SEED" \
+    curriculum.0.env_steps="$S0" curriculum.1.env_steps="$S1" curriculum.2.env_steps="$S2" $EXTRA
+fi
 python - <<PY
 from jaxnav import checkpoint
-checkpoint.export_policy("$RUN", "/tmp/export_s$SEED", note="exported by benchmarks/gpu_paper_session.sh")
+checkpoint.export_policy("$RUN", "/tmp/export_s$SEED", learner=True, note="exported by benchmarks/gpu_paper_session.sh")
 PY
 cp $RUN/metrics.jsonl $RUN/learning_curves.png /tmp/export_s$SEED/ 2>/dev/null
 tar czf "$OUT/paper_s$SEED.tgz" -C /tmp export_s$SEED

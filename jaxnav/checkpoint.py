@@ -1,7 +1,11 @@
 """Orbax checkpoints of the whole train state, and `load_policy` for evaluation.
 
 A run directory holds `config.yaml` and `checkpoints/<iteration>/` (orbax, written to a
-temporary folder and renamed when complete, so a checkpoint is never half-written).
+temporary folder and renamed when complete, so a checkpoint is never half-written). Each
+checkpoint holds three items: `state` (the whole train state, tens of MB: the env state of
+every env), `learner` (params, optimiser state, lambda, rng, iteration, stage: about 2 MB) and
+`params`. `export_policy(..., learner=True)` writes a run directory without `state` that
+`--resume` continues with freshly drawn envs: small enough to carry between machines.
 """
 
 from __future__ import annotations
@@ -22,6 +26,8 @@ from jaxnav.env import EnvConfig
 
 CONFIG_FILE = "config.yaml"
 CHECKPOINT_DIR = "checkpoints"
+# The parts of a TrainState a warm resume keeps; the env state and episode sums are re-drawn.
+LEARNER_FIELDS = ("params", "opt_state", "lagrange", "rng", "iteration", "stage")
 
 
 def _is_key(x: Any) -> bool:
@@ -74,12 +80,32 @@ def save(mgr: ocp.CheckpointManager, step: int, state: Any, cfg: config_lib.Trai
         step,
         args=ocp.args.Composite(
             state=ocp.args.StandardSave(_to_saveable(state)),
-            # The params again on their own: load_policy reads them without the env state.
+            # The learner and the params again on their own: a warm resume and load_policy read
+            # them without the env state.
+            learner=ocp.args.StandardSave(_to_saveable(_learner(state))),
             params=ocp.args.StandardSave(state.params),
             config=ocp.args.JsonSave(config_lib.to_dict(cfg)),
         ),
     )
     mgr.wait_until_finished()
+
+
+def _learner(state: Any) -> dict[str, Any]:
+    return {f: getattr(state, f) for f in LEARNER_FIELDS}
+
+
+def has_item(mgr: ocp.CheckpointManager, step: int, item: str) -> bool:
+    return (Path(mgr.directory) / str(step) / item).is_dir()
+
+
+def restore_learner(mgr: ocp.CheckpointManager, like: Any, step: int | None = None) -> Any:
+    """`like` (a fresh train state) with the learner fields of checkpoint `step` put in."""
+    step = mgr.latest_step() if step is None else step
+    if step is None or not has_item(mgr, step, "learner"):
+        raise FileNotFoundError(f"no learner state in checkpoint {step} under {mgr.directory}")
+    abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, _to_saveable(_learner(like)))
+    out = mgr.restore(step, args=ocp.args.Composite(learner=ocp.args.StandardRestore(abstract)))
+    return like.replace(**_from_saved(out["learner"], _learner(like)))
 
 
 def restore(mgr: ocp.CheckpointManager, like: Any, step: int | None = None) -> tuple[Any, dict]:
@@ -182,27 +208,34 @@ def load_policy(
     return Policy(out["params"], net, cfg, deterministic)
 
 
-def export_policy(run_dir_or_checkpoint: str | Path, dst: str | Path, note: str = "") -> Path:
+def export_policy(run_dir_or_checkpoint: str | Path, dst: str | Path, note: str = "", learner: bool = False) -> Path:
     """Write a policy-only run directory (config + params, no train state) to `dst`.
 
     It loads with `load_policy` like the run itself, but is a few hundred kB instead of the
     tens of MB a full checkpoint holds (the env state of every env): small enough to ship
-    in git. `note` goes to `dst/README.md` (e.g. the training command).
+    in git. `learner=True` also copies the learner state (about 2 MB), so that
+    `python -m jaxnav.train --run-dir DST --resume` continues training from it with freshly
+    drawn envs (a warm resume: not bit-for-bit, episodes in flight restart). `note` goes to
+    `dst/README.md` (e.g. the training command).
     """
     run_dir, step = _find_run(Path(run_dir_or_checkpoint))
-    step = manager(run_dir).latest_step() if step is None else step
+    src = manager(run_dir)
+    step = src.latest_step() if step is None else step
     policy = load_policy(run_dir / CHECKPOINT_DIR / str(step))
     dst = Path(dst)
     if dst.exists() and any(dst.iterdir()):
         raise FileExistsError(f"export destination {str(dst)!r} is not empty")
+    items = dict(
+        params=ocp.args.StandardSave(policy.params), config=ocp.args.JsonSave(config_lib.to_dict(policy.config))
+    )
+    if learner:
+        if not has_item(src, step, "learner"):
+            raise FileNotFoundError(f"checkpoint {step} of {str(run_dir)!r} has no learner state to export")
+        raw = src.restore(step, args=ocp.args.Composite(learner=ocp.args.StandardRestore()))["learner"]
+        items["learner"] = ocp.args.StandardSave(raw)
     write_config(dst, policy.config)
     out = manager(dst)
-    out.save(
-        step,
-        args=ocp.args.Composite(
-            params=ocp.args.StandardSave(policy.params), config=ocp.args.JsonSave(config_lib.to_dict(policy.config))
-        ),
-    )
+    out.save(step, args=ocp.args.Composite(**items))
     out.wait_until_finished()
     if note:
         (dst / "README.md").write_text(note)

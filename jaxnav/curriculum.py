@@ -56,6 +56,11 @@ def switch_stage(state: TrainState, fresh_params, num_obstacles: jax.Array, stag
     opt_state = jax.tree_util.tree_map_with_path(
         lambda path, x: jnp.zeros_like(x) if _is_actor_head(path) else x, state.opt_state
     )
+    return with_density(state.replace(params=params, opt_state=opt_state, stage=stage), num_obstacles)
+
+
+def with_density(state: TrainState, num_obstacles: jax.Array) -> TrainState:
+    """Every env draws its next forest with `num_obstacles` (episodes in flight finish theirs)."""
     info = dict(state.env_state.info)
     info["num_obstacles"] = jnp.full_like(info["num_obstacles"], num_obstacles)
-    return state.replace(params=params, opt_state=opt_state, env_state=state.env_state.replace(info=info), stage=stage)
+    return state.replace(env_state=state.env_state.replace(info=info))

@@ -4,6 +4,7 @@
     python -m jaxnav.train --config configs/smoke.yaml      # about 3 minutes on a 2-core CPU
     python -m jaxnav.train --run-dir runs/a ppo.num_envs=2048 env.max_speed=6
     python -m jaxnav.train --run-dir runs/a --resume        # continue exactly where it stopped
+                                                            # (or, from an exported learner, warm)
     python -m jaxnav.train --summary                        # parameter table, then exit
 
 The scanned iteration runs in chunks of `chunk_iterations`; between chunks the CLI shows
@@ -31,7 +32,7 @@ from jaxnav import config as config_lib
 from jaxnav.agents.networks import count_params, make_network, param_table
 from jaxnav.agents.safe_ppo import Program, data_mesh, make_program
 from jaxnav.configlib import ConfigError
-from jaxnav.curriculum import switch_stage
+from jaxnav.curriculum import switch_stage, with_density
 from jaxnav.env import NavEnv
 from jaxnav.vec_env import VecNavEnv
 
@@ -157,7 +158,16 @@ def train(
     if resume:
         if mgr.latest_step() is None:
             raise FileNotFoundError(f"--resume: no checkpoint in {str(run_dir)!r}")
-        state, _ = checkpoint.restore(mgr, state)
+        step = mgr.latest_step()
+        if checkpoint.has_item(mgr, step, "state"):
+            state, _ = checkpoint.restore(mgr, state)
+        else:  # an exported learner (export_policy(learner=True)): fresh envs, same learner
+            fresh = jax.jit(prog.init)(jax.random.fold_in(jax.random.key(cfg.seed), step))
+            state = checkpoint.restore_learner(mgr, fresh, step)
+            if cfg.curriculum:
+                n = cfg.curriculum[int(state.stage)].num_obstacles
+                state = jax.jit(with_density)(state, jnp.asarray(n, jnp.int32))
+            print(f"warm resume at iteration {int(state.iteration)}: learner restored, envs drawn afresh")
         logger.truncate_after(int(state.iteration))
     else:
         if mgr.latest_step() is not None:
@@ -174,8 +184,9 @@ def train(
     compiled: dict[int, object] = {}  # chunk length -> executable (the last chunk may be shorter)
     chunks = 0
     while it < total:
+        # The time limit lets at least one chunk run, so a stopped run always has a checkpoint.
         if (max_chunks is not None and chunks >= max_chunks) or (
-            stop_after_s is not None and time.perf_counter() - t0 > stop_after_s
+            stop_after_s is not None and chunks and time.perf_counter() - t0 > stop_after_s
         ):
             bar.write(f"stopping early after iteration {it}: resume with --resume --run-dir {run_dir}")
             break

@@ -75,6 +75,36 @@ def test_resume_continues_bit_for_bit(tmp_path, tiny_cfg, one_chunk_run):
     assert state.env_state.obs.shape == (8, 157)
 
 
+def test_exported_learner_warm_resumes_with_the_same_learner(tmp_path, tiny_cfg, one_chunk_run):
+    """export_policy(learner=True) drops the env state; --resume on it restores params, Adam
+    moments, lambda, rng, iteration and stage exactly, draws fresh envs, and trains on."""
+    from jaxnav.train import build_program
+
+    dst = checkpoint.export_policy(one_chunk_run, tmp_path / "carry", learner=True)
+    size = lambda d: sum(f.stat().st_size for f in d.rglob("*") if f.is_file())  # noqa: E731
+    src = one_chunk_run / "checkpoints" / "2"
+    assert size(dst) < size(src) - size(src / "state") / 2
+    mgr = checkpoint.manager(dst)
+    assert not checkpoint.has_item(mgr, 2, "state") and checkpoint.has_item(mgr, 2, "learner")
+    prog = build_program(tiny_cfg)
+    like = jax.jit(prog.init)(jax.random.key(7))
+    full, _ = checkpoint.restore(checkpoint.manager(one_chunk_run), like)
+    warm = checkpoint.restore_learner(mgr, like)
+    for f in checkpoint.LEARNER_FIELDS:
+        a, b = (checkpoint._to_saveable(getattr(s, f)) for s in (warm, full))  # keys as data
+        assert leaves_equal(a, b), f
+    assert not leaves_equal(warm.env_state.obs, full.env_state.obs)
+    assert int(warm.iteration) == 2
+
+    (dst / "metrics.jsonl").write_text((one_chunk_run / "metrics.jsonl").read_text())
+    train(tiny_cfg, dst, resume=True, quiet=True)
+    assert [r["iteration"] for r in read_metrics(dst)] == [1, 2, 3, 4, 5, 6]
+    assert checkpoint.manager(dst).latest_step() == 6
+    assert not leaves_equal(checkpoint.load_policy(dst).params, full.params)
+    with pytest.raises(FileNotFoundError, match="no learner state"):
+        checkpoint.export_policy(checkpoint.export_policy(one_chunk_run, tmp_path / "p"), tmp_path / "q", learner=True)
+
+
 def test_load_policy_is_jittable_and_vmappable(tiny_cfg, one_chunk_run):
     assert (one_chunk_run / "learning_curves.png").stat().st_size > 10_000
     policy = checkpoint.load_policy(one_chunk_run)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import datetime
 import json
 import platform
 import statistics
@@ -54,7 +55,9 @@ def _fmt(v: Any) -> str:
     return str(v)
 
 
-def write_json(path: str | None, payload: dict) -> None:
+def write_json(path: str | None, **fields: Any) -> None:
+    """`fields` as JSON at `path` (if given), after the date, the device and the versions."""
     if path:
+        payload = dict(date=datetime.date.today().isoformat(), device=device_name(), versions=versions(), **fields)
         with open(path, "w") as f:
             json.dump(payload, f, indent=2)

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import datetime
 
 import jax
 import jax.numpy as jnp
@@ -97,13 +96,8 @@ def main() -> None:
     print_table(rows, ["variant", "slots", "num_envs", "substeps", "compile_s", "steps_per_s"])
     write_json(
         args.json,
-        dict(
-            date=datetime.date.today().isoformat(),
-            device=device_name(),
-            versions=versions(),
-            args=vars(args),
-            rows=rows,
-        ),
+        args=vars(args),
+        rows=rows,
     )
 
 

@@ -15,7 +15,6 @@ feature_group_count for the depthwise layers),
 from __future__ import annotations
 
 import argparse
-import datetime
 
 import flax.linen as nn
 import jax
@@ -148,13 +147,8 @@ def main() -> None:
     print_table(rows, list(rows[0]))
     write_json(
         args.json,
-        dict(
-            date=datetime.date.today().isoformat(),
-            device=device_name(),
-            versions=versions(),
-            args=vars(args),
-            rows=rows,
-        ),
+        args=vars(args),
+        rows=rows,
     )
 
 

@@ -21,7 +21,6 @@ and bf16), is what they are set against.
 from __future__ import annotations
 
 import argparse
-import datetime
 
 import jax
 import jax.numpy as jnp
@@ -120,20 +119,15 @@ def main() -> None:
     )
     write_json(
         args.json,
-        dict(
-            date=datetime.date.today().isoformat(),
-            device=device_name(),
-            versions=versions(),
-            config=args.config,
-            overrides=args.overrides,
-            rows=rows,
-            split_s=split,
-            network_flops_per_env_step=net_flops,
-            forward_flops_per_sample=fwd,
-            grad_flops_per_sample=grad,
-            network_flops_per_s=achieved,
-            matmul_flops_per_s=rates,
-        ),
+        config=args.config,
+        overrides=args.overrides,
+        rows=rows,
+        split_s=split,
+        network_flops_per_env_step=net_flops,
+        forward_flops_per_sample=fwd,
+        grad_flops_per_sample=grad,
+        network_flops_per_s=achieved,
+        matmul_flops_per_s=rates,
     )
 
 

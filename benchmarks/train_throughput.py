@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import datetime
 
 import jax
 
@@ -58,14 +57,9 @@ def main() -> None:
     print_table(rows, ["num_envs", "unroll", "params", "compile_s", "steps_per_s", "peak_mem_gb"])
     write_json(
         args.json,
-        dict(
-            date=datetime.date.today().isoformat(),
-            device=device_name(),
-            versions=versions(),
-            config=args.config,
-            overrides=args.overrides,
-            rows=rows,
-        ),
+        config=args.config,
+        overrides=args.overrides,
+        rows=rows,
     )
 
 

@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import datetime
 import functools
 import time
 
@@ -120,15 +119,10 @@ def main() -> None:
     )
     write_json(
         args.json,
-        dict(
-            date=datetime.date.today().isoformat(),
-            device=device_name(),
-            versions=versions(),
-            config=args.config,
-            overrides=args.overrides,
-            rows=[ours, theirs],
-            ratio=ratio,
-        ),
+        config=args.config,
+        overrides=args.overrides,
+        rows=[ours, theirs],
+        ratio=ratio,
     )
 
 

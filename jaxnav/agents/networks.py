@@ -164,7 +164,8 @@ class DepthwiseConv(nn.Module):
 
 
 class LidarEncoder(nn.Module):
-    """[B, 36, 4] proximities -> [B, embed_dim] LayerNorm'd features."""
+    """[B, 36, 4] proximities -> [B, embed_dim] LayerNorm'd features (conv stack, or with
+    `encoder="mlp"` one dense hidden layer over the flattened grid)."""
 
     cfg: NetworkConfig
 
@@ -172,9 +173,16 @@ class LidarEncoder(nn.Module):
     def __call__(self, scan: jax.Array) -> jax.Array:
         act = ACTIVATIONS[self.cfg.activation]
         dt = jnp.dtype(self.cfg.compute_dtype)
+        if self.cfg.encoder == "mlp":
+            x = act(nn.Dense(self.cfg.mlp_hidden, dtype=dt, name="hidden")(scan.reshape(*scan.shape[:-2], -1)))
+        else:
+            x = self._convs(scan[..., None].astype(dt), act, dt)
+        x = nn.Dense(self.cfg.embed_dim, dtype=dt, name="embed")(x)
+        return nn.LayerNorm(name="embed_norm")(x.astype(jnp.float32))
+
+    def _convs(self, x: jax.Array, act: Callable, dt: jnp.dtype) -> jax.Array:
         folded = self.cfg.conv_impl in ("folded", "hybrid")
         folded_dw = self.cfg.conv_impl == "folded"
-        x = scan[..., None].astype(dt)
         for i, ((kernel, stride), ch) in enumerate(zip(CONV_LAYOUT, self.cfg.conv_channels, strict=True)):
             if i >= 2 and self.cfg.dsc:
                 x = DepthwiseConv(kernel, stride, dtype=dt, folded=folded_dw, name=f"dsc{i + 1}_depthwise")(x)
@@ -182,24 +190,7 @@ class LidarEncoder(nn.Module):
             else:
                 x = Conv(ch, kernel, stride, dtype=dt, folded=folded, name=f"conv{i + 1}")(x)
             x = act(x)
-        x = x.reshape(*x.shape[:-3], -1)
-        x = nn.Dense(self.cfg.embed_dim, dtype=dt, name="embed")(x)
-        return nn.LayerNorm(name="embed_norm")(x.astype(jnp.float32))
-
-
-class MLPLidarEncoder(nn.Module):
-    """[B, 36, 4] proximities -> flattened -> dense -> [B, embed_dim] LayerNorm'd features."""
-
-    cfg: NetworkConfig
-
-    @nn.compact
-    def __call__(self, scan: jax.Array) -> jax.Array:
-        act = ACTIVATIONS[self.cfg.activation]
-        dt = jnp.dtype(self.cfg.compute_dtype)
-        x = scan.reshape(*scan.shape[:-2], -1).astype(dt)
-        x = act(nn.Dense(self.cfg.mlp_hidden, dtype=dt, name="hidden")(x))
-        x = nn.Dense(self.cfg.embed_dim, dtype=dt, name="embed")(x)
-        return nn.LayerNorm(name="embed_norm")(x.astype(jnp.float32))
+        return x.reshape(*x.shape[:-3], -1)
 
 
 class ActorCritic(nn.Module):
@@ -215,8 +206,7 @@ class ActorCritic(nn.Module):
         act = ACTIVATIONS[self.cfg.activation]
         proprio = obs[..., :13]
         scan = obs[..., 13:].reshape(*obs.shape[:-1], self.num_azimuth, self.num_elevation)
-        encoder = MLPLidarEncoder if self.cfg.encoder == "mlp" else LidarEncoder
-        lidar = encoder(self.cfg, name="encoder")(scan)
+        lidar = LidarEncoder(self.cfg, name="encoder")(scan)
         state = nn.Dense(self.cfg.state_dim, name="state_embed")(proprio)
         h = jnp.concatenate([lidar, act(state)], axis=-1)
         for i, width in enumerate(self.cfg.trunk):

@@ -169,14 +169,17 @@ TWO_DEVICES = textwrap.dedent(
     from jaxnav.train import build_program
     from jaxnav.agents.safe_ppo import data_mesh
     assert jax.device_count() == 2, jax.devices()
+    # The small mlp encoder: sharding is what is tested, and it compiles faster than the convs.
     cfg = C.load("configs/smoke.yaml", ["ppo.num_envs=8", "ppo.unroll_length=8", "ppo.num_minibatches=2",
-                                         "ppo.update_epochs=2", "ppo.lambda_init=0.3"])
+                                         "ppo.update_epochs=2", "ppo.lambda_init=0.3",
+                                         "network.encoder=mlp", "network.mlp_hidden=32"])
     out = []
     for devs in (jax.devices()[:1], jax.devices()):
         prog = build_program(cfg, mesh=data_mesh(devs))
         state = jax.jit(prog.init)(jax.random.key(0))
-        state, m = jax.jit(prog.iterate)(state)
-        state, m = jax.jit(prog.iterate)(state)
+        iterate = jax.jit(prog.iterate)
+        state, m = iterate(state)
+        state, m = iterate(state)
         out.append((state, m))
     (s1, m1), (s2, m2) = out
     assert len(s2.env_state.obs.sharding.device_set) == 2
@@ -190,6 +193,7 @@ TWO_DEVICES = textwrap.dedent(
 )
 
 
+@pytest.mark.slow  # two CPU "devices" compile the program twice: about 2 minutes
 def test_two_devices_give_the_same_update_as_one():
     env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2", "JAX_PLATFORMS": "cpu"}
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))

@@ -48,8 +48,8 @@ def main() -> None:
         shutil.rmtree(run_dir, ignore_errors=True)
         cfg = config_lib.load(Path("configs") / f"{variant}.yaml", args.overrides)
         steps = args.iterations * cfg.ppo.num_envs * cfg.ppo.unroll_length
-        prev = Path(args.continue_from or "/nonexistent") / f"{variant}_{n}"
-        resume = prev.is_dir()
+        prev = Path(args.continue_from) / f"{variant}_{n}" if args.continue_from else None
+        resume = prev is not None and prev.is_dir()
         if resume:  # its own config.yaml: the first call's --iterations and overrides hold
             shutil.copytree(prev, run_dir)
             argv = ["--run-dir", str(run_dir), "--resume", "--quiet"]

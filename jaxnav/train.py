@@ -153,24 +153,27 @@ def train(
         return switch(state, fresh, jnp.asarray(n, jnp.int32), jnp.asarray(stage, jnp.int32))
 
     t0 = time.perf_counter()
-    state = jax.jit(prog.init)(jax.random.key(cfg.seed))
+    step = mgr.latest_step()
+    if resume and step is None:
+        raise FileNotFoundError(f"--resume: no checkpoint in {str(run_dir)!r}")
+    # An exported learner (export_policy(learner=True)) has no env state: its envs are drawn
+    # from a key of its own iteration, so a warm resume does not replay the run's first forests.
+    warm = resume and not checkpoint.has_item(mgr, step, "state")
+    key = jax.random.fold_in(jax.random.key(cfg.seed), step) if warm else jax.random.key(cfg.seed)
+    state = jax.jit(prog.init)(key)
     logger = Logger(run_dir)
     if resume:
-        if mgr.latest_step() is None:
-            raise FileNotFoundError(f"--resume: no checkpoint in {str(run_dir)!r}")
-        step = mgr.latest_step()
-        if checkpoint.has_item(mgr, step, "state"):
-            state, _ = checkpoint.restore(mgr, state)
-        else:  # an exported learner (export_policy(learner=True)): fresh envs, same learner
-            fresh = jax.jit(prog.init)(jax.random.fold_in(jax.random.key(cfg.seed), step))
-            state = checkpoint.restore_learner(mgr, fresh, step)
+        if warm:
+            state = checkpoint.restore_learner(mgr, state, step)
             if cfg.curriculum:
                 n = cfg.curriculum[int(state.stage)].num_obstacles
                 state = jax.jit(with_density)(state, jnp.asarray(n, jnp.int32))
             print(f"warm resume at iteration {int(state.iteration)}: learner restored, envs drawn afresh")
+        else:
+            state, _ = checkpoint.restore(mgr, state)
         logger.truncate_after(int(state.iteration))
     else:
-        if mgr.latest_step() is not None:
+        if step is not None:
             raise FileExistsError(f"{str(run_dir)!r} already holds checkpoints: pass --resume or another --run-dir")
         checkpoint.write_config(run_dir, cfg)
         logger.path.unlink(missing_ok=True)

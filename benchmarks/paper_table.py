@@ -6,7 +6,12 @@ Each `--row NAME RUN EVAL [CARD]` names a trained run (its config.yaml and metri
 the env steps, wall-clock and parameter count), the JSON that `python -m jaxnav.evaluate
 --json` wrote for it and, where it differs from `--card`, the GPU it trained on. `--append`
 keeps the rows already in table1.json (a row of the same name is replaced). Rows of Table I
-without a run are listed with the paper's numbers only.
+without a run are listed with the paper's numbers only. Several `--row`s of one NAME make one
+row of per-density models (the ablations: one model per density, each evaluated at its own):
+their evaluations are merged and env steps and wall-clock are shown per model.
+
+Wall-clock is the sum over a run's training calls: a warm resume (`--resume` from an export)
+restarts `metrics.jsonl`'s `wall_s`, so every drop in it starts a new call.
 """
 
 from __future__ import annotations
@@ -46,10 +51,39 @@ def row_of(name: str, run: Path, eval_json: Path, card: str) -> dict:
         seed=cfg.seed,
         params=count_params(policy.params),
         env_steps=metrics[-1]["env_steps"],
-        train_wall_s=metrics[-1]["wall_s"],
+        train_wall_s=total_wall_s([m["wall_s"] for m in metrics]),
         card=card,
+        run=str(run),
         eval=ev,
     )
+
+
+def total_wall_s(wall: list[float]) -> float:
+    """Sum of the last `wall_s` of every training call (each warm resume starts again from 0)."""
+    total, prev = 0.0, 0.0
+    for w in wall:
+        if w < prev:
+            total += prev
+        prev = w
+    return total + prev
+
+
+def merge_density_rows(rows: list[dict]) -> dict:
+    """One table row from per-density models: each contributes the densities it was evaluated at."""
+    out = dict(rows[0], eval={}, env_steps={}, train_wall_s={}, runs={})
+    for r in rows:
+        for d, ev in r["eval"].items():
+            out["eval"][d] = ev
+            out["env_steps"][d] = r["env_steps"]
+            out["train_wall_s"][d] = r["train_wall_s"]
+            out["runs"][d] = r.get("run")
+    return out
+
+
+def per_model(value, fmt) -> str:
+    if isinstance(value, dict):
+        return " / ".join(fmt(value[d]) for d in DENSITIES if d in value)
+    return fmt(value)
 
 
 def fmt_rate(ev: dict, key: str) -> str:
@@ -77,7 +111,8 @@ def markdown(rows: list[dict]) -> str:
         ev300 = r["eval"].get("300")
         out.append(
             f"| {r['method']} | {mark[r['dsc']]} | {mark[r['safe']]} | {mark[bool(r['curriculum'])]} | "
-            f"{r['params']:,} | {r['env_steps'] / 1e6:.0f}M | {r['train_wall_s'] / 60:.1f} min | {r['card']} | "
+            f"{r['params']:,} | {per_model(r['env_steps'], lambda x: f'{x / 1e6:.0f}M')} | "
+            f"{per_model(r['train_wall_s'], lambda x: f'{x / 60:.1f}')} min | {r['card']} | "
             + " | ".join(srs)
             + "".join(
                 f" | {fmt_rate(ev300, k) if ev300 else '-'}"
@@ -108,7 +143,10 @@ def main() -> None:
     for r in args.row:
         if len(r) not in (3, 4):
             p.error(f"--row takes NAME RUN EVAL_JSON [CARD], got {r}")
-    new = [row_of(r[0], Path(r[1]), Path(r[2]), r[3] if len(r) == 4 else args.card) for r in args.row]
+    by_name: dict[str, list[dict]] = {}
+    for r in args.row:
+        by_name.setdefault(r[0], []).append(row_of(r[0], Path(r[1]), Path(r[2]), r[3] if len(r) == 4 else args.card))
+    new = [rs[0] if len(rs) == 1 else merge_density_rows(rs) for rs in by_name.values()]
     out = Path(args.out)
     old = (
         json.loads((out / "table1.json").read_text())["rows"] if args.append and (out / "table1.json").exists() else []

@@ -225,15 +225,28 @@ def export_policy(run_dir_or_checkpoint: str | Path, dst: str | Path, note: str 
     dst = Path(dst)
     if dst.exists() and any(dst.iterdir()):
         raise FileExistsError(f"export destination {str(dst)!r} is not empty")
-    items = dict(
-        params=ocp.args.StandardSave(policy.params), config=ocp.args.JsonSave(config_lib.to_dict(policy.config))
-    )
+    raw = None
     if learner:
         if not has_item(src, step, "learner"):
             raise FileNotFoundError(f"checkpoint {step} of {str(run_dir)!r} has no learner state to export")
         raw = src.restore(step, args=ocp.args.Composite(learner=ocp.args.StandardRestore()))["learner"]
-        items["learner"] = ocp.args.StandardSave(raw)
-    write_config(dst, policy.config)
+    return save_policy(dst, policy.params, policy.config, step=step, note=note, learner=raw)
+
+
+def save_policy(
+    dst: str | Path, params: Any, cfg: config_lib.TrainConfig, step: int = 0, note: str = "", learner: Any = None
+) -> Path:
+    """Write `params` (of `cfg`'s network) as a policy-only run directory that `load_policy` reads.
+
+    `learner` (a saved learner item, see `export_policy`) is written beside them if given.
+    """
+    dst = Path(dst)
+    if dst.exists() and any(dst.iterdir()):
+        raise FileExistsError(f"export destination {str(dst)!r} is not empty")
+    items = dict(params=ocp.args.StandardSave(params), config=ocp.args.JsonSave(config_lib.to_dict(cfg)))
+    if learner is not None:
+        items["learner"] = ocp.args.StandardSave(learner)
+    write_config(dst, cfg)
     out = manager(dst)
     out.save(step, args=ocp.args.Composite(**items))
     out.wait_until_finished()

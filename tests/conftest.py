@@ -12,3 +12,9 @@ os.environ.setdefault("JAXNAV_TEST_CACHE", tempfile.mkdtemp(prefix="jaxcc-"))  #
 jax.config.update("jax_compilation_cache_dir", os.environ["JAXNAV_TEST_CACHE"])
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
 jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+
+
+def pytest_collection_modifyitems(config, items):
+    """Notebooks last: their kernels then find the training and evaluation programs the tests
+    compiled (same tiny configs) in the shared compilation cache."""
+    items.sort(key=lambda item: item.nodeid.startswith("tests/test_notebooks.py"))

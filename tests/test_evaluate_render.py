@@ -8,10 +8,9 @@ import pytest
 from jaxnav import config as C
 from jaxnav import render
 from jaxnav.agents.networks import make_network
-from jaxnav.checkpoint import Policy
+from jaxnav.checkpoint import Policy, save_policy
 from jaxnav.env import NavEnv
 from jaxnav.evaluate import CAUSE_FIELDS, COLUMNS, evaluation_config, main, rollout_episodes, summarize, wilson
-from jaxnav.train import train
 
 TINY = [
     "ppo.num_envs=8",
@@ -95,9 +94,9 @@ def test_summary_fields_and_wilson_interval():
     assert set(COLUMNS) <= set(s) and set(COLUMNS) <= set(s["ci95"]) and s["episodes"] == 2
 
 
-def test_evaluate_cli_writes_every_field(tmp_path, capsys):
-    cfg = C.load("configs/smoke.yaml", TINY)
-    train(cfg, tmp_path / "run", quiet=True)
+def test_evaluate_cli_writes_every_field(tmp_path, capsys, policy):
+    # A saved policy, not a trained one: training is tested elsewhere and costs a compile here.
+    save_policy(tmp_path / "run", policy.params, policy.config)
     out = tmp_path / "eval.json"
     assert (
         main(["--checkpoint", str(tmp_path / "run"), "--obstacles", "5", "20", "--episodes", "4", "--json", str(out)])

@@ -1,0 +1,41 @@
+"""The Table I writer: wall-clock over warm-resumed calls, per-density ablation rows."""
+
+from benchmarks.paper_table import markdown, merge_density_rows, total_wall_s
+
+
+def test_wall_clock_sums_the_calls_of_a_warm_resumed_run():
+    assert total_wall_s([10.0, 20.0, 30.0]) == 30.0  # one call
+    assert total_wall_s([10.0, 40.0, 5.0, 25.0, 8.0, 9.0]) == 40.0 + 25.0 + 9.0  # three calls
+
+
+def fake_row(density: str, steps: int, wall: float, sr: float) -> dict:
+    ev = dict(
+        success_rate=sr,
+        collision_rate=1 - sr,
+        timeout_rate=0.0,
+        abnormal_rate=0.0,
+        cost_rate=0.01,
+        ci95={k: (0.0, 1.0) for k in ("success_rate", "collision_rate", "timeout_rate", "abnormal_rate")},
+    )
+    return dict(
+        method="PPO + DSC",
+        paper_row="PPO + DSC",
+        dsc=True,
+        safe=False,
+        curriculum=[],
+        params=143176,
+        env_steps=steps,
+        train_wall_s=wall,
+        card="one H200",
+        run=f"runs/{density}",
+        eval={density: ev},
+    )
+
+
+def test_per_density_models_make_one_row_with_per_model_steps_and_wall_clock():
+    row = merge_density_rows([fake_row("100", 39_000_000, 96.0, 0.9), fake_row("300", 52_000_000, 120.0, 0.7)])
+    assert set(row["eval"]) == {"100", "300"} and row["env_steps"] == {"100": 39_000_000, "300": 52_000_000}
+    line = next(x for x in markdown([row]).splitlines() if x.startswith("| PPO + DSC |"))
+    assert "| 39M / 52M | 1.6 / 2.0 min |" in line
+    assert "0.900 [0.000, 1.000] / 0.86719" in line and "- / 0.70313" in line  # 200 not evaluated
+    assert "0.700 [0.000, 1.000] / 0.66406" in line

@@ -11,6 +11,8 @@ slow run cannot starve the rest (each run checkpoints and stops at its share). E
 the learner state too: `--continue-from DIR` resumes each `DIR/<variant>_<n>` found (warm:
 fresh envs, same learner) instead of starting it, so a row can grow over several GPU calls:
 give the first call the final `--iterations` and a `--budget-minutes`, later calls the same.
+`--archive DIR` packs each variant's exports into `DIR/ablation_<variant>.tgz`: the device
+tool returns files at most two folders below $OUT, and an export's checkpoint sits deeper.
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ from __future__ import annotations
 import argparse
 import os
 import shutil
+import tarfile
 import time
 from pathlib import Path
 
@@ -38,6 +41,7 @@ def main() -> None:
     p.add_argument("--out", default="/tmp/ablation")
     p.add_argument("--allow-cpu", action="store_true")
     p.add_argument("--continue-from", default=None, help="folder of earlier exports to resume")
+    p.add_argument("--archive", default=None, help="write one ablation_<variant>.tgz of its exports here")
     p.add_argument("overrides", nargs="*", help="key=value overrides for every run")
     args = p.parse_args()
     out = Path(args.out)
@@ -71,6 +75,25 @@ def main() -> None:
         shutil.copy(run_dir / "metrics.jsonl", dst / "metrics.jsonl")
         print(f"[ablation] {variant} {n}: rc {rc}, {time.perf_counter() - t0:.1f} s", flush=True)
     print(f"[ablation] all {len(runs)} runs: {time.perf_counter() - t_start:.1f} s", flush=True)
+    if args.archive:
+        for path in archive(out, args.variants, Path(args.archive)):
+            print(f"[ablation] wrote {path} ({path.stat().st_size / 2**20:.1f} MiB)", flush=True)
+
+
+def archive(out: Path, variants: list[str], dst: Path) -> list[Path]:
+    """One tarball per variant of its exports `out/<variant>_<n>/`, paths relative to `out`
+    (so `tar xzf` recreates a folder that `--continue-from` takes)."""
+    dst.mkdir(parents=True, exist_ok=True)
+    written = []
+    for variant in variants:
+        runs = sorted(d for d in out.glob(f"{variant}_*") if d.name.removeprefix(f"{variant}_").isdigit())
+        if runs:
+            path = dst / f"ablation_{variant}.tgz"
+            with tarfile.open(path, "w:gz") as tar:
+                for d in runs:
+                    tar.add(d, arcname=d.name)
+            written.append(path)
+    return written
 
 
 if __name__ == "__main__":

@@ -1,4 +1,4 @@
-"""The Table I writer: wall-clock over warm-resumed calls, per-density ablation rows."""
+"""The Table I tools: wall-clock over warm-resumed calls, per-density rows, the ablation archives."""
 
 from benchmarks.paper_table import markdown, merge_density_rows, total_wall_s
 
@@ -39,3 +39,19 @@ def test_per_density_models_make_one_row_with_per_model_steps_and_wall_clock():
     assert "| 39M / 52M | 1.6 / 2.0 min |" in line
     assert "0.900 [0.000, 1.000] / 0.86719" in line and "- / 0.70313" in line  # 200 not evaluated
     assert "0.700 [0.000, 1.000] / 0.66406" in line
+
+
+def test_ablation_archive_packs_each_variant_apart(tmp_path):
+    import tarfile
+
+    from benchmarks.ablation_runs import archive
+
+    for name in ("ppo_dsc_100", "ppo_dsc_300", "ppo_dsc_safe_100"):  # ppo_dsc_* must not take ppo_dsc_safe_*
+        (tmp_path / "out" / name / "checkpoints" / "5").mkdir(parents=True)
+        (tmp_path / "out" / name / "checkpoints" / "5" / "params").write_text(name)
+    paths = archive(tmp_path / "out", ["ppo_dsc", "ppo_dsc_safe", "vanilla_ppo"], tmp_path / "tgz")
+    assert [p.name for p in paths] == ["ablation_ppo_dsc.tgz", "ablation_ppo_dsc_safe.tgz"]
+    with tarfile.open(paths[0]) as tar:
+        names = set(tar.getnames())
+    assert "ppo_dsc_100/checkpoints/5/params" in names and "ppo_dsc_300" in names
+    assert not any(n.startswith("ppo_dsc_safe") for n in names)

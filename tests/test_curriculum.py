@@ -20,7 +20,10 @@ def test_stage_switch_reinitialises_exactly_the_actor_output_layer():
     cfg = C.load("configs/smoke.yaml", TINY)
     prog = build_program(cfg)
     state = jax.jit(prog.init)(jax.random.key(0))
-    state, _ = jax.jit(prog.iterate)(state)  # non-zero Adam moments everywhere
+    # Non-zero Adam moments everywhere, distinct per leaf (cheaper than compiling an iteration).
+    leaves, treedef = jax.tree.flatten(state.opt_state)
+    moments = [x + (i + 1.0) if jnp.issubdtype(x.dtype, jnp.floating) else x for i, x in enumerate(leaves)]
+    state = state.replace(opt_state=jax.tree.unflatten(treedef, moments))
     _, init = make_network(cfg.network)
     fresh = init(jax.random.key(99))
     new = jax.jit(switch_stage)(state, fresh, jnp.asarray(17), jnp.asarray(1))

@@ -6,6 +6,7 @@ trajectories over the forest, and learning curves of a run.
 from __future__ import annotations
 
 import json
+from collections.abc import Sequence
 from pathlib import Path
 
 import jax
@@ -148,36 +149,40 @@ def top_down(episodes: list[dict], path: str, title: str = "") -> None:
     plt.close(fig)
 
 
-def learning_curves(run_dir: str | Path, path: str | Path | None = None) -> Path:
-    """Return, success, cost and lambda against env steps, stage switches marked."""
+def learning_curves(
+    run_dir: str | Path | Sequence[str | Path], path: str | Path | None = None, labels: Sequence[str] | None = None
+) -> Path:
+    """Return, success, cost and lambda against env steps, stage switches marked.
+
+    Several run directories are overlaid (legend: `labels`, default the folder names); `path`
+    defaults to `<run_dir>/learning_curves.png` for one run and is required for several.
+    """
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    run_dir = Path(run_dir)
-    rows = [json.loads(x) for x in (run_dir / "metrics.jsonl").read_text().splitlines() if x]
-    steps = np.array([r["env_steps"] for r in rows])
+    runs = [Path(run_dir)] if isinstance(run_dir, str | Path) else [Path(r) for r in run_dir]
+    if path is None and len(runs) > 1:
+        raise ValueError("learning_curves of several runs needs a path")
+    labels = list(labels) if labels is not None else [r.name for r in runs]
     fig, axes = plt.subplots(2, 2, figsize=(10, 6), sharex=True)
-    for ax, (key, label) in zip(
-        axes.flat,
-        (
-            ("episode_return", "episode return"),
-            ("success_rate", "success rate"),
-            ("mean_step_cost", "cost per step"),
-            ("lagrange", "lambda"),
-        ),
-        strict=True,
-    ):
-        ax.plot(steps, [r[key] for r in rows], lw=1)
-        ax.set_ylabel(label)
-        for a, b in zip(rows, rows[1:], strict=False):
-            if b.get("stage", 0) != a.get("stage", 0):
-                ax.axvline(a["env_steps"], color="grey", ls="--", lw=0.8)
+    for run, label in zip(runs, labels, strict=True):
+        rows = [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines() if x]
+        steps = np.array([r["env_steps"] for r in rows])
+        for ax, key in zip(axes.flat, ("episode_return", "success_rate", "mean_step_cost", "lagrange"), strict=True):
+            ax.plot(steps, [r[key] for r in rows], lw=1, label=label)
+            for a, b in zip(rows, rows[1:], strict=False):
+                if b.get("stage", 0) != a.get("stage", 0):
+                    ax.axvline(a["env_steps"], color="grey", ls="--", lw=0.8)
+    for ax, name in zip(axes.flat, ("episode return", "success rate", "cost per step", "lambda"), strict=True):
+        ax.set_ylabel(name)
     for ax in axes[1]:
         ax.set_xlabel("env steps")
+    if len(runs) > 1:
+        axes[0, 0].legend(fontsize=8)
     fig.tight_layout()
-    path = Path(path or run_dir / "learning_curves.png")
+    path = Path(path or runs[0] / "learning_curves.png")
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path

@@ -139,3 +139,26 @@ def test_video_and_plots_are_written(policy, tmp_path):
     )
     render.top_down([ep], str(tmp_path / "top.png"))
     assert (tmp_path / "top.png").stat().st_size > 1000
+
+
+def test_learning_curves_overlay_several_runs(tmp_path):
+    for name, lam in (("a", 0.0), ("b", 0.3)):
+        (tmp_path / name).mkdir()
+        rows = [
+            dict(
+                env_steps=100 * i,
+                episode_return=i,
+                success_rate=i / 10,
+                mean_step_cost=0.01,
+                lagrange=lam,
+                stage=i // 5,
+            )
+            for i in range(10)
+        ]
+        (tmp_path / name / "metrics.jsonl").write_text("\n".join(json.dumps(r) for r in rows))
+    one = render.learning_curves(tmp_path / "a")
+    both = render.learning_curves([tmp_path / "a", tmp_path / "b"], tmp_path / "both.png", labels=["A", "B"])
+    assert one == tmp_path / "a" / "learning_curves.png" and one.stat().st_size > 10_000
+    assert both.stat().st_size > one.stat().st_size  # a second curve and a legend drawn
+    with pytest.raises(ValueError, match="needs a path"):
+        render.learning_curves([tmp_path / "a", tmp_path / "b"])

@@ -202,7 +202,8 @@ def test_config_errors_name_the_field():
     assert cfg.max_speed == 6.0 and isinstance(cfg.max_speed, float) and cfg.lidar.range == 5.0
 
 
-@pytest.mark.parametrize("slots", [pytest.param(1, marks=pytest.mark.slow), 2])
+@pytest.mark.slow  # about 65-90 s of CPU compile; every training test runs the compact reset too
+@pytest.mark.parametrize("slots", [1, 2])
 def test_compact_reset_equals_full_reset(slots):
     """Resetting only the finished envs (up to `slots`, else all) gives the same states."""
     base = NavEnv(EnvConfig(num_obstacles=20, max_obstacles=32, max_episode_seconds=0.2))

@@ -140,8 +140,16 @@ def test_azimuth_padding_is_circular():
     np.testing.assert_allclose(jnp.roll(y, 1, axis=1), y_rolled, atol=1e-5)
 
 
-@pytest.mark.parametrize("impl", ["folded", "hybrid"])
-@pytest.mark.parametrize("dsc", [True, False])
+@pytest.mark.parametrize(
+    ("dsc", "impl"),
+    [
+        (True, "folded"),
+        (True, "hybrid"),
+        (False, "folded"),
+        # Without depthwise layers "hybrid" runs the same code as "folded".
+        pytest.param(False, "hybrid", marks=pytest.mark.slow),
+    ],
+)
 def test_conv_lowerings_compute_the_same_function_with_the_same_params(dsc, impl):
     """Every lowering shares one parameter tree and computes the same function and gradient."""
     from jaxnav.agents.networks import ActorCritic

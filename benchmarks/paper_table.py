@@ -71,6 +71,7 @@ def total_wall_s(wall: list[float]) -> float:
 def merge_density_rows(rows: list[dict]) -> dict:
     """One table row from per-density models: each contributes the densities it was evaluated at."""
     out = dict(rows[0], eval={}, env_steps={}, train_wall_s={}, runs={})
+    out.pop("run")  # one run per density: `runs`
     for r in rows:
         for d, ev in r["eval"].items():
             out["eval"][d] = ev

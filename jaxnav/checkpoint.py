@@ -222,9 +222,6 @@ def export_policy(run_dir_or_checkpoint: str | Path, dst: str | Path, note: str 
     src = manager(run_dir)
     step = src.latest_step() if step is None else step
     policy = load_policy(run_dir / CHECKPOINT_DIR / str(step))
-    dst = Path(dst)
-    if dst.exists() and any(dst.iterdir()):
-        raise FileExistsError(f"export destination {str(dst)!r} is not empty")
     raw = None
     if learner:
         if not has_item(src, step, "learner"):

@@ -126,7 +126,7 @@ class Logger:
 
 def train(
     cfg: config_lib.TrainConfig,
-    run_dir: Path,
+    run_dir: str | Path,
     resume: bool = False,
     quiet: bool = False,
     max_chunks: int | None = None,
@@ -139,6 +139,7 @@ def train(
     """
     from tqdm import tqdm
 
+    run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     prog = build_program(cfg)
     ends = [int(x) for x in np.cumsum(cfg.stage_iterations)]  # iteration at which each stage ends

@@ -1,6 +1,8 @@
 # The paper's full model (Table I, "Ours (Full)"): DSC encoder, PPO-Lagrangian and the
 # 100 -> 200 -> 300 obstacle curriculum. Default of `python -m jaxnav.train`. Sized for one H100.
 # With a curriculum the run length is the sum of the stages (total_env_steps is derived).
+# These are the settings of the shipped model (checkpoints/paper_full/README.md), which a
+# 7.4-minute cap stopped at 328M of the 433M env steps planned here.
 seed: 0
 chunk_iterations: 50
 env:
@@ -9,6 +11,8 @@ env:
   max_speed: 4.0
 network:
   dsc: true
+  conv_impl: hybrid         # 1.30x the env steps/s of folded float32 on one H200 (benchmarks/RESULTS.md)
+  compute_dtype: bfloat16   # encoder matmuls only; parameters, trunk and heads stay float32
 ppo:
   num_envs: 8192
   unroll_length: 32
@@ -17,9 +21,9 @@ ppo:
   learning_rate: 0.0003
   entropy_coef: 0.01
   safe: true
-  cost_limit: 0.02
+  cost_limit: 0.03          # 0.02 bound from 200 obstacles on and cost success at 300; 0.05 never bound
   lambda_lr: 0.05
 curriculum:
-  - {num_obstacles: 100, env_steps: 100000000}
-  - {num_obstacles: 200, env_steps: 100000000}
-  - {num_obstacles: 300, env_steps: 100000000}
+  - {num_obstacles: 100, env_steps: 60000000}
+  - {num_obstacles: 200, env_steps: 60000000}
+  - {num_obstacles: 300, env_steps: 300000000}

@@ -194,7 +194,8 @@ def test_cli_without_gpu_points_to_smoke(capsys):
 
 @pytest.mark.parametrize("dtype", ["float32", pytest.param("bfloat16", marks=pytest.mark.slow)])
 def test_smoke_training_improves_return_on_fixed_seeds(tmp_path, dtype):
-    cfg = C.load("configs/smoke.yaml", [f"network.compute_dtype={dtype}"])
+    # 4 chunks, not 16: the same iterations with fewer checkpoint writes (CI time).
+    cfg = C.load("configs/smoke.yaml", [f"network.compute_dtype={dtype}", "chunk_iterations=40"])
     train(cfg, tmp_path / "smoke", quiet=True)
     trained = checkpoint.load_policy(tmp_path / "smoke")
     from jaxnav.agents.networks import make_network
@@ -202,8 +203,9 @@ def test_smoke_training_improves_return_on_fixed_seeds(tmp_path, dtype):
     _, init = make_network(cfg.network)
     untrained = checkpoint.Policy(init(jax.random.key(cfg.seed)), trained.net, cfg)
     kw = dict(env_config=cfg.env, num_obstacles=cfg.env.num_obstacles, episodes=16, seed=123)
-    before = rollout_episodes(jax.vmap(untrained), **kw)
-    after = rollout_episodes(jax.vmap(trained), **kw)
+    # Policies passed whole (their params are an argument of the jitted rollout): one compile.
+    before = rollout_episodes(untrained, **kw)
+    after = rollout_episodes(trained, **kw)
     gain = after["return"].mean() - before["return"].mean()
     print("return before", before["return"].mean(), "after", after["return"].mean())
     assert gain > 100.0 and after["success"].mean() >= 0.4

@@ -1,5 +1,5 @@
-total_env_steps: 314572800
-seed: 1
+total_env_steps: 432537600
+seed: 0
 chunk_iterations: 50
 keep_checkpoints: 3
 env:
@@ -93,9 +93,11 @@ network:
   - 64
   beta_offset: 1.0
   beta_init: 3.0
-  compute_dtype: float32
+  compute_dtype: bfloat16
   activation: elu
-  conv_impl: folded
+  conv_impl: hybrid
+  encoder: conv
+  mlp_hidden: 336
 ppo:
   num_envs: 8192
   unroll_length: 32
@@ -115,11 +117,11 @@ ppo:
   safe: true
   lambda_init: 0.0
   lambda_lr: 0.05
-  cost_limit: 0.02
+  cost_limit: 0.03
 curriculum:
 - num_obstacles: 100
-  env_steps: 100000000
+  env_steps: 60000000
 - num_obstacles: 200
-  env_steps: 100000000
+  env_steps: 60000000
 - num_obstacles: 300
-  env_steps: 100000000
+  env_steps: 300000000

@@ -3,8 +3,14 @@ import tempfile
 
 os.environ.setdefault("XLA_PYTHON_CLIENT_PREALLOCATE", "false")
 os.environ.setdefault("MUJOCO_GL", "osmesa")
+# The CPU suite is compile-bound: XLA's backend optimisations cost more than they save on tiny
+# programs (about 30% of the compile-bound tests' time). Set in the environment, before jax
+# loads, so notebook kernels compile alike and share the cache. Tests that train for real take
+# the `optimized_xla` fixture.
+os.environ.setdefault("JAX_DISABLE_MOST_OPTIMIZATIONS", "1")
 
 import jax  # noqa: E402
+import pytest  # noqa: E402
 
 # Many tests build the same small programs: a persistent compilation cache shared by the
 # session compiles each once (the CPU suite is compile-bound).
@@ -18,3 +24,13 @@ def pytest_collection_modifyitems(config, items):
     """Notebooks last: their kernels then find the training and evaluation programs the tests
     compiled (same tiny configs) in the shared compilation cache."""
     items.sort(key=lambda item: item.nodeid.startswith("tests/test_notebooks.py"))
+
+
+@pytest.fixture
+def optimized_xla():
+    """Full XLA optimisation for a test whose run time, not compile time, dominates (a real
+    training run): the flag is read at each compile, so it can change between tests."""
+    before = jax.config.read("jax_disable_most_optimizations")
+    jax.config.update("jax_disable_most_optimizations", False)
+    yield
+    jax.config.update("jax_disable_most_optimizations", before)

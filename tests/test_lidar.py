@@ -103,7 +103,9 @@ def test_culled_scan_equals_brute_force(slots):
     culled = lidar.LidarConfig(cull_k=32)
     brute = lidar.LidarConfig(cull_k=0)
     run = lambda cfg: np.asarray(jax.jit(jax.vmap(lambda p, q: lidar.scan(f, p, q, cfg)))(pos, quat))
-    np.testing.assert_allclose(run(culled), run(brute), atol=1e-6)
+    # 0.1 mm: float32 rounding differs with XLA's optimisation level (3e-5 m seen unoptimised);
+    # a beam that missed its nearest cylinder would be off by centimetres or more.
+    np.testing.assert_allclose(run(culled), run(brute), atol=1e-4)
 
 
 def test_proximity_range():

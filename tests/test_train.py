@@ -193,7 +193,7 @@ def test_cli_without_gpu_points_to_smoke(capsys):
 
 
 @pytest.mark.parametrize("dtype", ["float32", pytest.param("bfloat16", marks=pytest.mark.slow)])
-def test_smoke_training_improves_return_on_fixed_seeds(tmp_path, dtype):
+def test_smoke_training_improves_return_on_fixed_seeds(tmp_path, dtype, optimized_xla):
     # 4 chunks, not 16: the same iterations with fewer checkpoint writes (CI time).
     cfg = C.load("configs/smoke.yaml", [f"network.compute_dtype={dtype}", "chunk_iterations=40"])
     train(cfg, tmp_path / "smoke", quiet=True)

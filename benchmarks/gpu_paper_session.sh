@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
-# One GPU command (<= 10 min): the paper curriculum (folded convs), a policy-only export and
+# One GPU command (<= 10 min): the paper curriculum (configs/paper.yaml), an export and
 # (EVAL=1) its evaluation on 1,024 fixed-seed episodes per density, all into $OUT.
-#   STAGES       env steps of the three curriculum stages (default "100000000 100000000 100000000")
+#   STAGES       env steps of the three curriculum stages, e.g. "60000000 60000000 300000000"
+#                (default: configs/paper.yaml's)
 #   TRAIN_MIN    wall-clock cap of the training call in minutes (it checkpoints and stops)
 #   SEED         training seed
 #   SKIP_NET=0   also run the encoder-layer benchmark first
@@ -14,7 +15,11 @@
 set -o pipefail
 OUT=${OUT:-/tmp/jaxnav_out}
 mkdir -p "$OUT"
-read -r S0 S1 S2 <<< "${STAGES:-100000000 100000000 100000000}"
+STAGE_ARGS=()
+if [ -n "$STAGES" ]; then
+  read -r S0 S1 S2 <<< "$STAGES"
+  STAGE_ARGS=(curriculum.0.env_steps="$S0" curriculum.1.env_steps="$S1" curriculum.2.env_steps="$S2")
+fi
 TRAIN_MIN=${TRAIN_MIN:-6}
 SEED=${SEED:-0}
 RUN=/tmp/paper_s$SEED
@@ -26,12 +31,12 @@ if [ "${SKIP_NET:-1}" != 1 ]; then
 fi
 LIMIT="$(python3 -c "print(int($TRAIN_MIN * 60 + 90))")"
 if [ -n "$FROM" ]; then
-  rm -rf $RUN && cp -r "$FROM" $RUN
+  rm -rf $RUN /tmp/export_s$SEED && cp -r "$FROM" $RUN
   timeout "$LIMIT" python -m jaxnav.train --run-dir $RUN --resume --stop-after-minutes "$TRAIN_MIN"
 else
+  rm -rf $RUN /tmp/export_s$SEED  # a warm machine may hold an earlier call's run
   timeout "$LIMIT" python -m jaxnav.train --config configs/paper.yaml --run-dir $RUN \
-    --stop-after-minutes "$TRAIN_MIN" seed="$SEED" \
-    curriculum.0.env_steps="$S0" curriculum.1.env_steps="$S1" curriculum.2.env_steps="$S2" $EXTRA
+    --stop-after-minutes "$TRAIN_MIN" seed="$SEED" "${STAGE_ARGS[@]}" $EXTRA
 fi
 python - <<PY
 from jaxnav import checkpoint

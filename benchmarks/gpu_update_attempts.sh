@@ -12,6 +12,6 @@ timeout 150 python -m benchmarks.network_variants --variants folded hybrid folde
 echo "[attempts] lowerings done after $(( $(date +%s) - t )) s"
 timeout 150 python -m benchmarks.vs_brax --config configs/ppo_dsc.yaml --iterations 3 --reps 3 --json "$OUT/vs_brax_mlp.json" network.encoder=mlp
 echo "[attempts] brax (mlp) done after $(( $(date +%s) - t )) s"
-timeout 80 python -m benchmarks.train_throughput --config configs/paper.yaml --iterations 3 --reps 3 --json "$OUT/train_folded.json"
+timeout 80 python -m benchmarks.train_throughput --config configs/paper.yaml --iterations 3 --reps 3 --json "$OUT/train_folded.json" network.conv_impl=folded network.compute_dtype=float32  # paper.yaml is hybrid bf16 now
 timeout 80 python -m benchmarks.train_throughput --config configs/paper.yaml --iterations 3 --reps 3 --json "$OUT/train_${BEST:-hybrid_bf16}.json" ${BEST_OVERRIDES:-network.conv_impl=hybrid network.compute_dtype=bfloat16}
 echo "[attempts] train done after $(( $(date +%s) - t )) s"

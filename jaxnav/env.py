@@ -44,10 +44,10 @@ class EnvConfig:
     vel_weight: float = param(0.25, lo=0.0)
     safety_weight: float = param(1.0, lo=0.0)
     # lambda_h: 1. Above 2 m the -30 deg beams no longer reach the ground, so the policy cannot
-    # see its altitude: the shipped model cruises at ~2.5 m (fewer cylinders reach that high) and
-    # drifts past 3 m ("abnormal") in ~9% of episodes at 300 obstacles. lambda_h = 5 removed
-    # those endings but they became timeouts and success at 300 fell (0.81 -> 0.76, with other
-    # changes; results/paper/README.md), so 1 stays the default.
+    # see its altitude: the seed-1 model cruised at ~2.5 m (fewer cylinders reach that high) and
+    # drifted past 3 m ("abnormal") in ~9% of episodes at 300 obstacles (the shipped model:
+    # 3.4%). lambda_h = 5 removed those endings but they became timeouts and success at 300
+    # fell (0.81 -> 0.76, with other changes; results/paper/README.md), so 1 stays the default.
     height_weight: float = param(1.0, lo=0.0, doc="lambda_h")
     smooth_weight: float = param(1.0, lo=0.0, doc="lambda_s")
     safety_eps: float = param(0.1, lo=0.0, lo_open=True, unit="m", doc="clip floor inside log")

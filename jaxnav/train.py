@@ -145,13 +145,15 @@ def train(
     ends = [int(x) for x in np.cumsum(cfg.stage_iterations)]  # iteration at which each stage ends
     mgr = checkpoint.manager(run_dir, cfg.keep_checkpoints, keep_steps=tuple(ends) if cfg.curriculum else ())
     _, init_params = make_network(cfg.network, cfg.env.observation_size)
-    switch = jax.jit(switch_stage, donate_argnums=0)
 
-    def enter_stage(state, stage: int):
-        """Set the stage's density; from the second stage on, also a fresh actor head."""
-        fresh = init_params(jax.random.fold_in(jax.random.key(cfg.seed), 1000 + stage)) if stage else state.params
-        n = cfg.curriculum[stage].num_obstacles
-        return switch(state, fresh, jnp.asarray(n, jnp.int32), jnp.asarray(stage, jnp.int32))
+    def enter(state, stage: jax.Array):
+        """Set the stage's density; from the second stage on, also a fresh actor head. The stage
+        is data: one program serves every switch, compiled before the first chunk. (An eager
+        init here made the chunk after the first switch take 34.6 s, not 14.5 s, on an H200.)"""
+        fresh = init_params(jax.random.fold_in(jax.random.key(cfg.seed), 1000 + stage))
+        fresh = jax.tree.map(lambda f, k: jnp.where(stage > 0, f, k), fresh, state.params)
+        densities = jnp.asarray([s.num_obstacles for s in cfg.curriculum], jnp.int32)
+        return switch_stage(state, fresh, densities[stage], stage)
 
     t0 = time.perf_counter()
     step = mgr.latest_step()
@@ -163,6 +165,9 @@ def train(
     key = jax.random.fold_in(jax.random.key(cfg.seed), step) if warm else jax.random.key(cfg.seed)
     state = jax.jit(prog.init)(key)
     logger = Logger(run_dir)
+    if cfg.curriculum:
+        entered = jax.jit(enter, donate_argnums=0).lower(state, jnp.int32(0)).compile()
+        enter_stage = lambda state, stage: entered(state, jnp.asarray(stage, jnp.int32))
     if resume:
         if warm:
             state = checkpoint.restore_learner(mgr, state, step)

@@ -12,6 +12,9 @@ os.environ.setdefault("JAX_DISABLE_MOST_OPTIMIZATIONS", "1")
 import jax  # noqa: E402
 import pytest  # noqa: E402
 
+# Also set in-process, in case something imported jax before this file did.
+jax.config.update("jax_disable_most_optimizations", os.environ["JAX_DISABLE_MOST_OPTIMIZATIONS"] == "1")
+
 # Many tests build the same small programs: a persistent compilation cache shared by the
 # session compiles each once (the CPU suite is compile-bound).
 os.environ.setdefault("JAXNAV_TEST_CACHE", tempfile.mkdtemp(prefix="jaxcc-"))  # notebook kernels share it
@@ -29,7 +32,9 @@ def pytest_collection_modifyitems(config, items):
 @pytest.fixture
 def optimized_xla():
     """Full XLA optimisation for a test whose run time, not compile time, dominates (a real
-    training run): the flag is read at each compile, so it can change between tests."""
+    training run). The flag is read when XLA compiles, not part of jit's in-memory cache key: a
+    function jitted and compiled before the test keeps its unoptimised executable. `train()`
+    and `rollout_episodes` jit afresh on each call, so the smoke run compiles optimised."""
     before = jax.config.read("jax_disable_most_optimizations")
     jax.config.update("jax_disable_most_optimizations", False)
     yield

@@ -30,11 +30,11 @@ if [ "${SKIP_NET:-1}" != 1 ]; then
   timeout 120 python -m benchmarks.network_variants --variants mlp shifted folded folded-bf16 --json "$OUT/net.json"
 fi
 LIMIT="$(python3 -c "print(int($TRAIN_MIN * 60 + 90))")"
+rm -rf $RUN /tmp/export_s$SEED  # a warm machine may hold an earlier call's run
 if [ -n "$FROM" ]; then
-  rm -rf $RUN /tmp/export_s$SEED && cp -r "$FROM" $RUN
+  cp -r "$FROM" $RUN
   timeout "$LIMIT" python -m jaxnav.train --run-dir $RUN --resume --stop-after-minutes "$TRAIN_MIN"
 else
-  rm -rf $RUN /tmp/export_s$SEED  # a warm machine may hold an earlier call's run
   timeout "$LIMIT" python -m jaxnav.train --config configs/paper.yaml --run-dir $RUN \
     --stop-after-minutes "$TRAIN_MIN" seed="$SEED" "${STAGE_ARGS[@]}" $EXTRA
 fi

@@ -49,7 +49,7 @@ def _is_actor_head(path) -> bool:
 def switch_stage(state: TrainState, fresh_params, num_obstacles: jax.Array, stage: jax.Array) -> TrainState:
     """Enter a new stage: new actor head from `fresh_params`, its Adam moments zeroed, density set.
 
-    fresh_params: a full parameter tree from the network's init (only its actor head is used).
+    fresh_params: a parameter tree holding at least the actor head (only that is used).
     """
     params = dict(state.params)
     params[ACTOR_OUTPUT_LAYER] = fresh_params[ACTOR_OUTPUT_LAYER]

@@ -29,7 +29,7 @@ import numpy as np
 
 from jaxnav import checkpoint
 from jaxnav import config as config_lib
-from jaxnav.agents.networks import count_params, make_network, param_table
+from jaxnav.agents.networks import ACTOR_OUTPUT_LAYER, count_params, make_network, param_table
 from jaxnav.agents.safe_ppo import Program, data_mesh, make_program
 from jaxnav.configlib import ConfigError
 from jaxnav.curriculum import switch_stage, with_density
@@ -150,10 +150,10 @@ def train(
         """Set the stage's density; from the second stage on, also a fresh actor head. The stage
         is data: one program serves every switch, compiled before the first chunk. (An eager
         init here made the chunk after the first switch take 34.6 s, not 14.5 s, on an H200.)"""
-        fresh = init_params(jax.random.fold_in(jax.random.key(cfg.seed), 1000 + stage))
-        fresh = jax.tree.map(lambda f, k: jnp.where(stage > 0, f, k), fresh, state.params)
+        fresh = init_params(jax.random.fold_in(jax.random.key(cfg.seed), 1000 + stage))[ACTOR_OUTPUT_LAYER]
+        head = jax.tree.map(lambda f, k: jnp.where(stage > 0, f, k), fresh, state.params[ACTOR_OUTPUT_LAYER])
         densities = jnp.asarray([s.num_obstacles for s in cfg.curriculum], jnp.int32)
-        return switch_stage(state, fresh, densities[stage], stage)
+        return switch_stage(state, {ACTOR_OUTPUT_LAYER: head}, densities[stage], stage)
 
     t0 = time.perf_counter()
     step = mgr.latest_step()

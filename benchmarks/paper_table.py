@@ -5,7 +5,8 @@
 Each `--row NAME RUN EVAL [CARD]` names a trained run (its config.yaml and metrics.jsonl give
 the env steps, wall-clock and parameter count), the JSON that `python -m jaxnav.evaluate
 --json` wrote for it and, where it differs from `--card`, the GPU it trained on. `--append`
-keeps the rows already in table1.json (a row of the same name is replaced). Rows of Table I
+keeps the rows already in table1.json (a row of the same name is replaced); `--first` puts
+the new rows before them. Rows of Table I
 without a run are listed with the paper's numbers only. Several `--row`s of one NAME make one
 row of per-density models (the ablations: one model per density, each evaluated at its own):
 their evaluations are merged and env steps and wall-clock are shown per model.
@@ -139,6 +140,7 @@ def main() -> None:
     p.add_argument("--row", nargs="+", action="append", metavar="NAME RUN EVAL_JSON [CARD]", required=True)
     p.add_argument("--card", required=True, help="the GPU the runs trained on (unless a row names its own)")
     p.add_argument("--append", action="store_true", help="keep the rows already in OUT/table1.json")
+    p.add_argument("--first", action="store_true", help="put the new rows before the kept ones (e.g. the shipped model)")
     p.add_argument("--out", default="results/paper")
     args = p.parse_args()
     for r in args.row:
@@ -153,7 +155,8 @@ def main() -> None:
         json.loads((out / "table1.json").read_text())["rows"] if args.append and (out / "table1.json").exists() else []
     )
     names = {r["method"] for r in new}
-    rows = [r for r in old if r["method"] not in names] + new
+    kept = [r for r in old if r["method"] not in names]
+    rows = new + kept if args.first else kept + new
     out.mkdir(parents=True, exist_ok=True)
     table = {"rows": rows, "paper": {k: v[3] for k, v in PAPER.items()}}
     (out / "table1.json").write_text(json.dumps(table, indent=2))

@@ -152,7 +152,10 @@ def top_down(episodes: list[dict], path: str, title: str = "") -> None:
 def learning_curves(
     run_dir: str | Path | Sequence[str | Path], path: str | Path | None = None, labels: Sequence[str] | None = None
 ) -> Path:
-    """Return, success, cost and lambda against env steps, stage switches marked.
+    """Return, success, cost and lambda against env steps, stage switches marked (dashed).
+
+    A resumed training call (`wall_s` restarts) is marked dotted: after a warm resume the
+    envs are drawn afresh, so the first iterations' episode metrics dip.
 
     Several run directories are overlaid (legend: `labels`, default the folder names); `path`
     defaults to `<run_dir>/learning_curves.png` for one run and is required for several.
@@ -175,6 +178,8 @@ def learning_curves(
             for a, b in zip(rows, rows[1:], strict=False):
                 if b.get("stage", 0) != a.get("stage", 0):
                     ax.axvline(a["env_steps"], color="grey", ls="--", lw=0.8)
+                if b.get("wall_s", 0.0) < a.get("wall_s", 0.0):
+                    ax.axvline(a["env_steps"], color="tab:red", ls=":", lw=0.8)
     for ax, name in zip(axes.flat, ("episode return", "success rate", "cost per step", "lambda"), strict=True):
         ax.set_ylabel(name)
     for ax in axes[1]:

@@ -140,7 +140,7 @@ def main() -> None:
     p.add_argument("--row", nargs="+", action="append", metavar="NAME RUN EVAL_JSON [CARD]", required=True)
     p.add_argument("--card", required=True, help="the GPU the runs trained on (unless a row names its own)")
     p.add_argument("--append", action="store_true", help="keep the rows already in OUT/table1.json")
-    p.add_argument("--first", action="store_true", help="put the new rows before the kept ones (e.g. the shipped model)")
+    p.add_argument("--first", action="store_true", help="put the new rows before the kept ones (the shipped model)")
     p.add_argument("--out", default="results/paper")
     args = p.parse_args()
     for r in args.row:

@@ -135,6 +135,14 @@ def markdown(rows: list[dict]) -> str:
     return "\n".join(out) + "\n"
 
 
+def combine(old: list[dict], new: list[dict], first: bool = False) -> list[dict]:
+    """The table's rows: `old` without those `new` replaces (same method name), then `new`
+    (or `new` first)."""
+    names = {r["method"] for r in new}
+    kept = [r for r in old if r["method"] not in names]
+    return new + kept if first else kept + new
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--row", nargs="+", action="append", metavar="NAME RUN EVAL_JSON [CARD]", required=True)
@@ -154,9 +162,7 @@ def main() -> None:
     old = (
         json.loads((out / "table1.json").read_text())["rows"] if args.append and (out / "table1.json").exists() else []
     )
-    names = {r["method"] for r in new}
-    kept = [r for r in old if r["method"] not in names]
-    rows = new + kept if args.first else kept + new
+    rows = combine(old, new, first=args.first)
     out.mkdir(parents=True, exist_ok=True)
     table = {"rows": rows, "paper": {k: v[3] for k, v in PAPER.items()}}
     (out / "table1.json").write_text(json.dumps(table, indent=2))

@@ -149,6 +149,15 @@ def top_down(episodes: list[dict], path: str, title: str = "") -> None:
     plt.close(fig)
 
 
+def curve_marks(rows: Sequence[dict]) -> tuple[list[int], list[int]]:
+    """Env steps of the stage switches and of the resumed training calls in `metrics.jsonl` rows
+    (the last row before each: a new stage, or a `wall_s` that restarts)."""
+    pairs = list(zip(rows, rows[1:], strict=False))
+    switches = [a["env_steps"] for a, b in pairs if b.get("stage", 0) != a.get("stage", 0)]
+    resumes = [a["env_steps"] for a, b in pairs if b.get("wall_s", 0.0) < a.get("wall_s", 0.0)]
+    return switches, resumes
+
+
 def learning_curves(
     run_dir: str | Path | Sequence[str | Path], path: str | Path | None = None, labels: Sequence[str] | None = None
 ) -> Path:
@@ -175,11 +184,11 @@ def learning_curves(
         steps = np.array([r["env_steps"] for r in rows])
         for ax, key in zip(axes.flat, ("episode_return", "success_rate", "mean_step_cost", "lagrange"), strict=True):
             ax.plot(steps, [r[key] for r in rows], lw=1, label=label)
-            for a, b in zip(rows, rows[1:], strict=False):
-                if b.get("stage", 0) != a.get("stage", 0):
-                    ax.axvline(a["env_steps"], color="grey", ls="--", lw=0.8)
-                if b.get("wall_s", 0.0) < a.get("wall_s", 0.0):
-                    ax.axvline(a["env_steps"], color="tab:red", ls=":", lw=0.8)
+            switches, resumes = curve_marks(rows)
+            for x in switches:
+                ax.axvline(x, color="grey", ls="--", lw=0.8)
+            for x in resumes:
+                ax.axvline(x, color="tab:red", ls=":", lw=0.8)
     for ax, name in zip(axes.flat, ("episode return", "success rate", "cost per step", "lambda"), strict=True):
         ax.set_ylabel(name)
     for ax in axes[1]:

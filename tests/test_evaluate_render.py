@@ -141,6 +141,12 @@ def test_video_and_plots_are_written(policy, tmp_path):
     assert (tmp_path / "top.png").stat().st_size > 1000
 
 
+def test_curve_marks_find_stage_switches_and_resumed_calls():
+    rows = [dict(env_steps=10 * i, stage=int(i >= 3), wall_s=float(i if i < 5 else i - 5)) for i in range(8)]
+    assert render.curve_marks(rows) == ([20], [40])
+    assert render.curve_marks([dict(env_steps=0)]) == ([], [])
+
+
 def test_learning_curves_overlay_several_runs(tmp_path):
     for name, lam in (("a", 0.0), ("b", 0.3)):
         (tmp_path / name).mkdir()

@@ -1,6 +1,6 @@
 """The Table I tools: wall-clock over warm-resumed calls, per-density rows, the ablation archives."""
 
-from benchmarks.paper_table import markdown, merge_density_rows, total_wall_s
+from benchmarks.paper_table import combine, markdown, merge_density_rows, total_wall_s
 
 
 def test_wall_clock_sums_the_calls_of_a_warm_resumed_run():
@@ -55,3 +55,10 @@ def test_ablation_archive_packs_each_variant_apart(tmp_path):
         names = set(tar.getnames())
     assert "ppo_dsc_100/checkpoints/5/params" in names and "ppo_dsc_300" in names
     assert not any(n.startswith("ppo_dsc_safe") for n in names)
+
+
+def test_new_rows_replace_rows_of_the_same_name_and_go_last_or_first():
+    old = [dict(method="A", v=1), dict(method="B", v=1)]
+    new = [dict(method="A", v=2), dict(method="C", v=2)]
+    assert [(r["method"], r["v"]) for r in combine(old, new)] == [("B", 1), ("A", 2), ("C", 2)]
+    assert [(r["method"], r["v"]) for r in combine(old, new, first=True)] == [("A", 2), ("C", 2), ("B", 1)]

@@ -5,9 +5,9 @@
 Flies episodes 0..N-1 of the evaluation seed (the same forests as `jaxnav.evaluate`) one at a
 time with `jaxnav.render.record_episode` and prints, per ending, how many and their median
 flight time, altitude and speed at the end. For the collisions with a cylinder it also says
-whether the cylinder that was hit had been seen: the shortest range at which any beam hit that
-cylinder over the last `--look-back` policy steps before the impact (scanning a forest of that
-one cylinder; the range, 4 m, means no beam touched it) and the angle between the flight
+how long the cylinder that was hit had been in view: the unbroken time up to the impact in which
+a beam hit it within range (scanning a forest of that one cylinder over the last `--look-back`
+policy steps), and the range at which that view began and the angle between the flight
 direction and the direction to the hit cylinder's axis (0 degrees: flown straight into it; 90:
 brushed it sideways). One JSON row per
 episode goes to `--json`.
@@ -16,6 +16,7 @@ episode goes to `--json`.
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 from pathlib import Path
 
@@ -25,6 +26,12 @@ import numpy as np
 
 from jaxnav import checkpoint, render
 from jaxnav.sim import forest, lidar
+
+
+@functools.partial(jax.jit, static_argnums=2)
+def _obstacle_range(world: forest.Forest, q: jax.Array, cfg: lidar.LidarConfig) -> jax.Array:
+    """Shortest beam range to the cylinders (the ground part of the scan left out)."""
+    return jnp.min(lidar.scan_split(world, q[:3], q[3:7], cfg)[0])
 
 
 def describe(ep: dict, look_back: int) -> dict:
@@ -53,12 +60,12 @@ def describe(ep: dict, look_back: int) -> dict:
             cos = heading @ to_axis / (np.linalg.norm(heading) * np.linalg.norm(to_axis))
             row["approach_deg"] = float(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))))
             only_hit = world.replace(active=jnp.arange(active.shape[0]) == hit)  # did a beam see *this* one?
-            scans = [
-                float(np.min(lidar.scan(only_hit, jnp.asarray(q[:3]), jnp.asarray(q[3:7]), cfg.lidar)))
-                for q in qpos[-1 - look_back : -1]
-            ]
-            row["min_range_before"] = min(scans)
-            row["seen"] = min(scans) < cfg.lidar.range
+            ranges = [float(_obstacle_range(only_hit, jnp.asarray(q), cfg.lidar)) for q in qpos[-1 - look_back : -1]]
+            ranges = ranges[::-1]  # newest first
+            seen = [r < cfg.lidar.range for r in ranges]
+            steps_seen = seen.index(False) if False in seen else len(seen)
+            row["seen_for_s"] = steps_seen * cfg.dt  # unbroken time in view up to the impact
+            row["first_seen_range"] = ranges[steps_seen - 1] if steps_seen else None
     return row
 
 
@@ -75,10 +82,11 @@ def summarise(rows: list[dict]) -> str:
         )
     obstacle = [r for r in rows if "approach_deg" in r]
     if obstacle:
-        seen = sum(r["seen"] for r in obstacle)
+        seen_for = np.array([r["seen_for_s"] for r in obstacle])
         ang = np.array([r["approach_deg"] for r in obstacle])
         lines.append(
-            f"  obstacle hits {len(obstacle)}: seen in the last steps {seen}, "
+            f"  obstacle hits {len(obstacle)}: the hit cylinder in view for a median {np.median(seen_for):.2f} s "
+            f"before the impact (range {seen_for.min():.2f}-{seen_for.max():.2f} s), "
             f"approach angle median {np.median(ang):.0f} deg (<30: {int((ang < 30).sum())}, "
             f"30-60: {int(((ang >= 30) & (ang < 60)).sum())}, >=60: {int((ang >= 60).sum())})"
         )
@@ -91,12 +99,13 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--obstacles", type=int, default=300)
     p.add_argument("--episodes", type=int, default=128)
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--look-back", type=int, default=5, help="policy steps before a collision to scan")
+    p.add_argument("--look-back", type=int, default=150, help="policy steps (0.02 s) before a collision to scan")
+    p.add_argument("--indices", type=int, nargs="*", default=None, help="only these episodes (default 0..N-1)")
     p.add_argument("--json", default=None)
     args = p.parse_args(argv)
     policy = checkpoint.load_policy(args.checkpoint)
     rows = []
-    for i in range(args.episodes):
+    for i in args.indices if args.indices is not None else range(args.episodes):
         ep = render.record_episode(policy, policy.env_config, args.obstacles, args.seed, i)
         rows.append(dict(index=i, **describe(ep, args.look_back)))
     print(summarise(rows))

@@ -24,7 +24,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxnav import checkpoint, render
+from jaxnav import checkpoint, evaluate, render
 from jaxnav.sim import forest, lidar
 
 
@@ -101,11 +101,21 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--look-back", type=int, default=150, help="policy steps (0.02 s) before a collision to scan")
     p.add_argument("--indices", type=int, nargs="*", default=None, help="only these episodes (default 0..N-1)")
+    p.add_argument(
+        "--failures-only",
+        action="store_true",
+        help="find the failed episodes of 0..N-1 with the batched evaluation first, record only those",
+    )
     p.add_argument("--json", default=None)
     args = p.parse_args(argv)
     policy = checkpoint.load_policy(args.checkpoint)
     rows = []
-    for i in args.indices if args.indices is not None else range(args.episodes):
+    indices = list(range(args.episodes)) if args.indices is None else args.indices
+    if args.failures_only:
+        ok = evaluate.rollout_episodes(policy, policy.env_config, args.obstacles, args.episodes, args.seed)["success"]
+        print(f"{int(ok.sum())} of {args.episodes} episodes reached the goal; recording the others")
+        indices = [i for i in indices if not ok[i]]
+    for i in indices:
         ep = render.record_episode(policy, policy.env_config, args.obstacles, args.seed, i)
         rows.append(dict(index=i, **describe(ep, args.look_back)))
     print(summarise(rows))

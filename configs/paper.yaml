@@ -1,8 +1,8 @@
 # The paper's full model (Table I, "Ours (Full)"): DSC encoder, PPO-Lagrangian and the
 # 100 -> 200 -> 300 obstacle curriculum. Default of `python -m jaxnav.train`. Sized for one H100.
 # With a curriculum the run length is the sum of the stages (total_env_steps is derived).
-# These are the settings of the shipped model (checkpoints/paper_full/README.md), which a
-# 7.4-minute cap stopped at 328M of the 433M env steps planned here.
+# These are the settings of the shipped model (checkpoints/paper_full/README.md), trained for
+# all 433M env steps planned here (in two GPU calls: a 7.4-minute run and a warm resume).
 seed: 0
 chunk_iterations: 50
 env:

@@ -5,6 +5,7 @@ trajectories over the forest, and learning curves of a run.
 
 from __future__ import annotations
 
+import functools
 import json
 from collections.abc import Sequence
 from pathlib import Path
@@ -17,6 +18,14 @@ from jaxnav.sim import forest, lidar, quadrotor
 from jaxnav.sim.math import quat_to_mat
 
 
+@functools.lru_cache(maxsize=8)
+def _episode_fns(cfg: EnvConfig):
+    """Jitted reset and step of one env config, built once: a fresh `jax.jit(env.step)` per
+    episode recompiled the step (about 8 s on a 2-core CPU at 300 obstacles) every time."""
+    env = NavEnv(cfg)
+    return jax.jit(env.reset), jax.jit(env.step)
+
+
 def record_episode(
     policy, env_config: EnvConfig, num_obstacles: int, seed: int = 0, index: int = 0, max_steps: int | None = None
 ) -> dict:
@@ -27,9 +36,9 @@ def record_episode(
     from jaxnav.evaluate import evaluation_config  # the same worlds as the evaluation
 
     cfg = evaluation_config(env_config, num_obstacles)
-    env = NavEnv(cfg)
-    step, act = jax.jit(env.step), jax.jit(policy)
-    state = jax.jit(env.reset)(jax.random.fold_in(jax.random.key(seed), index))
+    reset, step = _episode_fns(cfg)
+    act = jax.jit(policy)
+    state = reset(jax.random.fold_in(jax.random.key(seed), index))
     qpos = [np.asarray(state.pipeline_state.qpos)]
     steps = cfg.max_episode_steps if max_steps is None else min(cfg.max_episode_steps, max_steps)
     for _ in range(steps):
@@ -182,9 +191,9 @@ def learning_curves(
     for run, label in zip(runs, labels, strict=True):
         rows = [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines() if x]
         steps = np.array([r["env_steps"] for r in rows])
+        switches, resumes = curve_marks(rows)
         for ax, key in zip(axes.flat, ("episode_return", "success_rate", "mean_step_cost", "lagrange"), strict=True):
             ax.plot(steps, [r[key] for r in rows], lw=1, label=label)
-            switches, resumes = curve_marks(rows)
             for x in switches:
                 ax.axvline(x, color="grey", ls="--", lw=0.8)
             for x in resumes:

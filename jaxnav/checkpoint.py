@@ -208,6 +208,20 @@ def load_policy(
     return Policy(out["params"], net, cfg, deterministic)
 
 
+def load_init_params(path: str | Path, cfg: config_lib.TrainConfig) -> Any:
+    """The params of run / export / checkpoint `path` to start run `cfg` from (`init_from`).
+
+    The network and observation must match; everything else (env, PPO, curriculum) may differ.
+    """
+    src = load_policy(path)
+    mine = {"network": config_lib.to_dict(cfg)["network"], "observation_size": cfg.env.observation_size}
+    theirs = {"network": config_lib.to_dict(src.config)["network"], "observation_size": src.env_config.observation_size}
+    diff = config_diff(mine, theirs)
+    if diff:
+        raise ConfigError(f"init_from={str(path)!r} holds another network: {diff} (this run != the checkpoint)")
+    return src.params
+
+
 def export_policy(run_dir_or_checkpoint: str | Path, dst: str | Path, note: str = "", learner: bool = False) -> Path:
     """Write a policy-only run directory (config + params, no train state) to `dst`.
 

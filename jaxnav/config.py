@@ -28,6 +28,9 @@ class TrainConfig:
     seed: int = param(0, lo=0)
     chunk_iterations: int = param(20, lo=1, doc="iterations per compiled chunk between logs/checkpoints")
     keep_checkpoints: int = param(3, lo=1)
+    # Fine-tuning: start from the params of this run dir, export or checkpoint folder (same
+    # network and observation), with a fresh optimiser, this run's schedule and lambda_init.
+    init_from: str = param("", doc="params to start from (path); empty: random init")
     env: EnvConfig = dataclasses.field(default_factory=EnvConfig)
     network: NetworkConfig = dataclasses.field(default_factory=NetworkConfig)
     ppo: PPOConfig = dataclasses.field(default_factory=PPOConfig)

@@ -106,6 +106,15 @@ def _coerce(tp: Any, value: Any, name: str) -> Any:
         return value
     if tp is float and isinstance(value, int) and not isinstance(value, bool):
         return float(value)
+    if tp in (int, float) and isinstance(value, str):
+        # YAML 1.1 reads 1e-4 or 6e7 (no dot) as a string: take it as the number it spells.
+        try:
+            num = float(value)
+        except ValueError:
+            return value  # validate() names the field and the expected type
+        if tp is int and num.is_integer():
+            return int(num)
+        return num if tp is float else value
     return value
 
 

@@ -57,6 +57,13 @@ class EnvConfig:
     # Cost C = I_collision + w * clamp(d_safe - d_min, 0) / d_safe.
     safe_distance: float = param(1.0, lo=0.0, lo_open=True, unit="m", doc="d_safe")
     cost_margin_weight: float = param(0.5, lo=0.0, doc="w")
+    # An extension (0: the paper's cost): + w_ttc * max over beams of clamp(1 - ttc / t_h, 0, 1),
+    # ttc the time to close the gap (return distance - collision radius) to a beam's return at
+    # the current closing speed along that beam. The proximity margin fires at d_safe whatever
+    # the speed (0.25 s before contact at 4 m/s, less than it takes to brake); this one fires
+    # t_h ahead at any speed and not at all when hovering beside a trunk.
+    cost_ttc_weight: float = param(0.0, lo=0.0, doc="w_ttc")
+    ttc_horizon: float = param(1.0, lo=0.0, lo_open=True, unit="s", doc="t_h")
     forest: forest.ForestConfig = dataclasses.field(default_factory=forest.ForestConfig)
     lidar: lidar.LidarConfig = dataclasses.field(default_factory=lidar.LidarConfig)
     quadrotor: quadrotor.QuadrotorConfig = dataclasses.field(default_factory=quadrotor.QuadrotorConfig)
@@ -228,6 +235,8 @@ class NavEnv(Env):
             + terms["r_event"]
         )
         cost = self._cost(obstacles, collision.astype(jnp.float32))
+        if cfg.cost_ttc_weight:
+            cost = cost + cfg.cost_ttc_weight * self.ttc_margin(obstacles, quat, vel)
         flags = {"success": success, "collision": collision, "abnormal": abnormal, "timeout": timeout}
         # The same endings by cause: a partition of collision (ground first, then the boundary,
         # else a cylinder) and of abnormal (too high, else tilted or non-finite).
@@ -294,6 +303,16 @@ class NavEnv(Env):
             "r_height": height,
             "r_smooth": -jnp.sum((vel - prev_vel) ** 2),
         }
+
+    def ttc_margin(self, obstacles: jax.Array, quat: jax.Array, vel: jax.Array) -> jax.Array:
+        """max over beams of clamp(1 - ttc / t_h, 0, 1); obstacles [36, 4] (m), vel world (m/s)."""
+        cfg = self.config
+        dirs = lidar.beam_directions(cfg.lidar) @ quat_to_mat(quat).T  # world frame [36, 4, 3]
+        closing = dirs @ vel  # speed toward each beam's return
+        gap = jnp.maximum(obstacles - cfg.quadrotor.collision_radius, 0.0)
+        reach = cfg.ttc_horizon * closing  # the gap closed within t_h
+        v = jnp.where((obstacles < cfg.lidar.range) & (closing > 0), 1.0 - gap / jnp.maximum(reach, 1e-6), 0.0)
+        return jnp.max(jnp.clip(v, 0.0, 1.0))
 
     def _cost(self, obstacles: jax.Array, collision: jax.Array) -> jax.Array:
         cfg = self.config

@@ -5,6 +5,7 @@
     python -m jaxnav.train --run-dir runs/a ppo.num_envs=2048 env.max_speed=6
     python -m jaxnav.train --run-dir runs/a --resume        # continue exactly where it stopped
                                                             # (or, from an exported learner, warm)
+    python -m jaxnav.train --config configs/finetune_300.yaml   # fine-tune a trained policy
     python -m jaxnav.train --summary                        # parameter table, then exit
 
 The scanned iteration runs in chunks of `chunk_iterations`; between chunks the CLI shows
@@ -181,6 +182,10 @@ def train(
     else:
         if step is not None:
             raise FileExistsError(f"{str(run_dir)!r} already holds checkpoints: pass --resume or another --run-dir")
+        if cfg.init_from:
+            params = checkpoint.load_init_params(cfg.init_from, cfg)
+            state = state.replace(params=jax.tree.map(lambda like, p: jnp.asarray(p, like.dtype), state.params, params))
+            print(f"params from {cfg.init_from} (fresh optimiser, lambda {cfg.ppo.lambda_init})")
         checkpoint.write_config(run_dir, cfg)
         logger.path.unlink(missing_ok=True)
         if cfg.curriculum:

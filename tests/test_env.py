@@ -97,6 +97,29 @@ def test_obstacle_at_known_distance_sets_safety_reward_and_cost(env, base, step)
     assert float(s.metrics["collision"]) == 0.0 and float(s.done) == 0.0
 
 
+@pytest.mark.parametrize("speed", [4.0, 2.0])
+def test_closing_speed_cost_fires_a_horizon_ahead_of_contact(base, speed):
+    # Cylinder surface 2.1 m ahead along +x. At 4 m/s the 1.9 m gap (2.1 - 0.2 collision
+    # radius) closes in 0.475 s: margin 1 - 0.475 / 1.0; at 2 m/s in 0.95 s: margin 0.05.
+    # The straight-ahead beam is the worst one (a tilted beam sees a longer gap, closes slower).
+    env = NavEnv(EnvConfig(num_obstacles=8, max_obstacles=8, cost_ttc_weight=0.5, ttc_horizon=1.0))
+    w = world(xy=[(2.6, 0.0)], radius=[0.5], height=[3.0])
+    d = place(base, w, vel=(speed, 0.0, 0.0)).pipeline_state
+    dist = lidar.scan_split(w, d.qpos[:3], d.qpos[3:7], env.config.lidar)[0]
+    margin = float(env.ttc_margin(dist, d.qpos[3:7], jnp.asarray([speed, 0.0, 0.0])))
+    assert margin == pytest.approx(1.0 - (2.1 - 0.2) / speed, abs=2e-3)
+    # Flying away from it, or hovering beside it, costs nothing; the proximity margin is 0 too.
+    assert float(env.ttc_margin(dist, d.qpos[3:7], jnp.asarray([-speed, 0.0, 0.0]))) == 0.0
+    assert float(env.ttc_margin(dist, d.qpos[3:7], jnp.zeros(3))) == 0.0
+    # In a step the term is added to the paper's cost with its weight (0 by default).
+    s = jax.jit(env.step)(place(base, w, vel=(speed, 0.0, 0.0)), jnp.array([speed / 4.0, 0.0, 0.0]))
+    d = s.pipeline_state
+    dist = lidar.scan_split(w, d.qpos[:3], d.qpos[3:7], env.config.lidar)[0]
+    paper = 0.5 * max(0.0, 1.0 - float(dist.min()))
+    expected = paper + 0.5 * float(env.ttc_margin(dist, d.qpos[3:7], d.qvel[:3]))
+    assert float(s.info["cost"]) == pytest.approx(expected, abs=1e-5) and expected > paper
+
+
 def test_open_space_has_no_cost_and_only_the_ground_in_view(base, step):
     s = step(place(base, world()), jnp.zeros(3))
     assert float(s.info["cost"]) == 0.0

@@ -147,6 +147,27 @@ def test_load_policy_rejects_other_configs_and_missing_paths(tmp_path, tiny_cfg,
         checkpoint.load_policy(tmp_path / "r")
 
 
+def test_init_from_starts_a_new_run_from_trained_params(tmp_path, one_chunk_run):
+    src = checkpoint.load_policy(one_chunk_run)
+    # A near-zero learning rate: after one chunk the params are still the source's, while a
+    # run without init_from starts from another seed's random init, far from them.
+    tune = [*TINY, "seed=1", "ppo.learning_rate=1e-12", "env.num_obstacles=4", "ppo.lambda_init=0.3"]
+    train(C.load("configs/smoke.yaml", [*tune, f"init_from={one_chunk_run}"]), tmp_path / "ft", quiet=True, max_chunks=1)
+    train(C.load("configs/smoke.yaml", tune), tmp_path / "scratch", quiet=True, max_chunks=1)
+    ft, scratch = (checkpoint.load_policy(tmp_path / d) for d in ("ft", "scratch"))
+    gap = lambda a, b: max(float(np.max(np.abs(np.asarray(x) - np.asarray(y)))) for x, y in
+                           zip(jax.tree.leaves(a.params), jax.tree.leaves(b.params), strict=True))
+    assert gap(ft, src) < 1e-6 < 1e-2 < gap(scratch, src)
+    assert read_metrics(tmp_path / "ft")[0]["lagrange"] >= 0.3 - 0.05  # lambda_init, one dual step
+    assert checkpoint.read_config(tmp_path / "ft").init_from == str(one_chunk_run)
+    # Another network, or a missing path, is refused before training with the reason.
+    with pytest.raises(ConfigError, match="network.trunk"):
+        train(C.load("configs/smoke.yaml", [*TINY, "network.trunk=[32]", f"init_from={one_chunk_run}"]),
+              tmp_path / "bad", quiet=True, max_chunks=1)
+    assert main(["--config", "configs/smoke.yaml", "--run-dir", str(tmp_path / "m"), *TINY,
+                 f"init_from={tmp_path / 'nope'}"]) == 2
+
+
 def test_nan_stops_training_and_keeps_the_last_good_checkpoint(tmp_path, one_chunk_run, monkeypatch, capsys):
     copy_run(one_chunk_run, tmp_path / "r")
     from jaxnav.agents import safe_ppo
@@ -164,6 +185,16 @@ def test_nan_stops_training_and_keeps_the_last_good_checkpoint(tmp_path, one_chu
     assert "non-finite" in err and "checkpoints/2" in err
     assert checkpoint.manager(tmp_path / "r").latest_step() == 2
     assert all(r["iteration"] <= 2 for r in read_metrics(tmp_path / "r"))
+
+
+def test_overrides_in_exponent_notation_are_numbers():
+    # YAML 1.1 reads 1e-4 and 6e7 as strings; the config takes them as the numbers they spell.
+    cfg = C.load("configs/paper.yaml", ["ppo.learning_rate=1e-4", "curriculum.0.env_steps=6e7"])
+    assert cfg.ppo.learning_rate == 1e-4 and cfg.curriculum[0].env_steps == 60_000_000
+    with pytest.raises(ConfigError, match="env_steps"):
+        C.load("configs/paper.yaml", ["curriculum.0.env_steps=6.5e-1"])
+    with pytest.raises(ConfigError, match="learning_rate.*expected float"):
+        C.load("configs/paper.yaml", ["ppo.learning_rate=fast"])
 
 
 def test_cli_summary_prints_total(capsys):

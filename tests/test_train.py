@@ -152,20 +152,39 @@ def test_init_from_starts_a_new_run_from_trained_params(tmp_path, one_chunk_run)
     # A near-zero learning rate: after one chunk the params are still the source's, while a
     # run without init_from starts from another seed's random init, far from them.
     tune = [*TINY, "seed=1", "ppo.learning_rate=1e-12", "env.num_obstacles=4", "ppo.lambda_init=0.3"]
-    train(C.load("configs/smoke.yaml", [*tune, f"init_from={one_chunk_run}"]), tmp_path / "ft", quiet=True, max_chunks=1)
+    train(
+        C.load("configs/smoke.yaml", [*tune, f"init_from={one_chunk_run}"]), tmp_path / "ft", quiet=True, max_chunks=1
+    )
     train(C.load("configs/smoke.yaml", tune), tmp_path / "scratch", quiet=True, max_chunks=1)
     ft, scratch = (checkpoint.load_policy(tmp_path / d) for d in ("ft", "scratch"))
-    gap = lambda a, b: max(float(np.max(np.abs(np.asarray(x) - np.asarray(y)))) for x, y in
-                           zip(jax.tree.leaves(a.params), jax.tree.leaves(b.params), strict=True))
+    gap = lambda a, b: max(
+        float(np.max(np.abs(np.asarray(x) - np.asarray(y))))
+        for x, y in zip(jax.tree.leaves(a.params), jax.tree.leaves(b.params), strict=True)
+    )
     assert gap(ft, src) < 1e-6 < 1e-2 < gap(scratch, src)
     assert read_metrics(tmp_path / "ft")[0]["lagrange"] >= 0.3 - 0.05  # lambda_init, one dual step
     assert checkpoint.read_config(tmp_path / "ft").init_from == str(one_chunk_run)
     # Another network, or a missing path, is refused before training with the reason.
     with pytest.raises(ConfigError, match="network.trunk"):
-        train(C.load("configs/smoke.yaml", [*TINY, "network.trunk=[32]", f"init_from={one_chunk_run}"]),
-              tmp_path / "bad", quiet=True, max_chunks=1)
-    assert main(["--config", "configs/smoke.yaml", "--run-dir", str(tmp_path / "m"), *TINY,
-                 f"init_from={tmp_path / 'nope'}"]) == 2
+        train(
+            C.load("configs/smoke.yaml", [*TINY, "network.trunk=[32]", f"init_from={one_chunk_run}"]),
+            tmp_path / "bad",
+            quiet=True,
+            max_chunks=1,
+        )
+    assert (
+        main(
+            [
+                "--config",
+                "configs/smoke.yaml",
+                "--run-dir",
+                str(tmp_path / "m"),
+                *TINY,
+                f"init_from={tmp_path / 'nope'}",
+            ]
+        )
+        == 2
+    )
 
 
 def test_nan_stops_training_and_keeps_the_last_good_checkpoint(tmp_path, one_chunk_run, monkeypatch, capsys):

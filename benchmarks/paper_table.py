@@ -12,7 +12,9 @@ row of per-density models (the ablations: one model per density, each evaluated 
 their evaluations are merged and env steps and wall-clock are shown per model.
 
 Wall-clock is the sum over a run's training calls: a warm resume (`--resume` from an export)
-restarts `metrics.jsonl`'s `wall_s`, so every drop in it starts a new call.
+restarts `metrics.jsonl`'s `wall_s`, so every drop in it starts a new call. A fine-tuned run
+(`init_from`) also counts the env steps and wall-clock of the run it started from, which must
+hold its metrics.jsonl (e.g. a learner export).
 """
 
 from __future__ import annotations
@@ -36,10 +38,48 @@ PAPER = {
 DENSITIES = ("100", "200", "300")
 
 
+def lineage(run: Path) -> list[Path]:
+    """`run` and the runs it was fine-tuned from (its `init_from` chain), oldest first."""
+    chain = [Path(run)]
+    while init := checkpoint.read_config(chain[0]).init_from:
+        base = Path(init)
+        if not (base / "metrics.jsonl").is_file():
+            raise FileNotFoundError(f"{chain[0]} was fine-tuned from {init!r}, which has no metrics.jsonl to count")
+        if base in chain:
+            raise ValueError(f"init_from loop at {init!r}")
+        chain.insert(0, base)
+    return chain
+
+
+def chained_metrics(run: Path) -> list[dict]:
+    """metrics.jsonl rows of `run` after those of the runs it was fine-tuned from: iterations
+    and env steps continue where the base ended, and each fine-tune is one more stage (so
+    learning curves mark it); `wall_s` restarts, as after a warm resume."""
+    out: list[dict] = []
+    for r in lineage(run):
+        rows = [json.loads(x) for x in (r / "metrics.jsonl").read_text().splitlines() if x]
+        if out:
+            last = out[-1]
+            rows = [
+                dict(
+                    m,
+                    iteration=m["iteration"] + last["iteration"],
+                    env_steps=m["env_steps"] + last["env_steps"],
+                    stage=m.get("stage", 0) + last.get("stage", 0) + 1,
+                )
+                for m in rows
+            ]
+        out += rows
+    return out
+
+
 def row_of(name: str, run: Path, eval_json: Path, card: str) -> dict:
+    """A table row of `run`; a fine-tuned run counts the env steps and wall-clock of its base."""
     policy = checkpoint.load_policy(run)
     cfg = policy.config
-    metrics = [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines() if x]
+    chain = lineage(run)
+    curricula = [checkpoint.read_config(r).curriculum for r in chain]
+    metrics = chained_metrics(run)
     ev = json.loads(eval_json.read_text())
     paper_key = name.split(" [")[0]
     return dict(
@@ -47,7 +87,8 @@ def row_of(name: str, run: Path, eval_json: Path, card: str) -> dict:
         paper_row=paper_key if paper_key in PAPER else None,
         dsc=cfg.network.dsc,
         safe=cfg.ppo.safe,
-        curriculum=[dict(num_obstacles=s.num_obstacles, env_steps=s.env_steps) for s in cfg.curriculum],
+        curriculum=[dict(num_obstacles=s.num_obstacles, env_steps=s.env_steps) for c in curricula for s in c],
+        fine_tuned_from=[str(r) for r in chain[:-1]],
         cost_limit=cfg.ppo.cost_limit,
         seed=cfg.seed,
         params=count_params(policy.params),

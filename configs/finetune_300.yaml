@@ -1,15 +1,23 @@
-# Fine-tuning the shipped full model at 300 obstacles: init_from loads its params (network and
-# observation must match), with a fresh Adam, its own linear learning-rate decay and lambda
-# starting where the shipped run ended (0.15). No curriculum, so the actor head is kept.
-# `python -m jaxnav.train --config configs/finetune_300.yaml [env.cost_ttc_weight=0.5 ...]`.
+# The last phase of the shipped model (checkpoints/paper_full/README.md): the curriculum model
+# (configs/paper.yaml, 433M env steps) fine-tuned at 300 obstacles with the collision and
+# abnormal penalties raised from 50 / 20 to 150. init_from loads its params (network and
+# observation must match) with a fresh Adam, this run's own linear learning-rate decay and
+# lambda starting where the curriculum ended (0.15). No curriculum here, so the actor head is
+# kept. 600 iterations, 157M env steps, 3.4 min on one H100.
+#   python -m jaxnav.train --config configs/finetune_300.yaml
+# The control (the paper's penalties, 300 iterations) and the closing-speed cost variant:
+#   ... env.collision_penalty=50 env.abnormal_penalty=20 total_env_steps=78643200
+#   ... env.collision_penalty=50 env.abnormal_penalty=20 total_env_steps=78643200 env.cost_ttc_weight=0.5
 seed: 0
 chunk_iterations: 50
-total_env_steps: 78643200     # 300 iterations of 8,192 x 32
-init_from: checkpoints/paper_full
+total_env_steps: 157286400    # 600 iterations of 8,192 x 32
+init_from: checkpoints/paper_full_learner
 env:
   num_obstacles: 300
   max_obstacles: 300
   max_speed: 4.0
+  collision_penalty: 150.0    # the paper's -50: at gamma 0.99 (2 s horizon) speed outweighs it
+  abnormal_penalty: 150.0     # raised with it, so that a climb is no cheaper escape than a crash
 network:
   dsc: true
   conv_impl: hybrid

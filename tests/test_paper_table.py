@@ -62,3 +62,33 @@ def test_new_rows_replace_rows_of_the_same_name_and_go_last_or_first():
     new = [dict(method="A", v=2), dict(method="C", v=2)]
     assert [(r["method"], r["v"]) for r in combine(old, new)] == [("B", 1), ("A", 2), ("C", 2)]
     assert [(r["method"], r["v"]) for r in combine(old, new, first=True)] == [("A", 2), ("C", 2), ("B", 1)]
+
+
+def test_a_fine_tuned_run_counts_the_steps_and_wall_clock_of_its_base(tmp_path):
+    import json
+
+    from benchmarks.paper_table import chained_metrics, lineage
+    from jaxnav import checkpoint
+    from jaxnav import config as C
+
+    def run(name, rows, overrides):
+        d = tmp_path / name
+        checkpoint.write_config(d, C.load("configs/smoke.yaml", overrides))
+        (d / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+        return d
+
+    base_rows = [dict(iteration=i, env_steps=100 * i, wall_s=10.0 * i, stage=i // 2) for i in (1, 2, 3, 4)]
+    base = run("base", base_rows, [])
+    tuned = run("tuned", [dict(iteration=i, env_steps=50 * i, wall_s=5.0 * i) for i in (1, 2)], [f"init_from={base}"])
+    assert lineage(tuned) == [base, tuned]
+    rows = chained_metrics(tuned)
+    assert [r["env_steps"] for r in rows] == [100, 200, 300, 400, 450, 500]
+    assert [r["iteration"] for r in rows] == [1, 2, 3, 4, 5, 6]
+    assert [r["stage"] for r in rows] == [0, 1, 1, 2, 3, 3]  # the fine-tune is a stage of its own
+    assert total_wall_s([r["wall_s"] for r in rows]) == 40.0 + 10.0
+    # A base without metrics cannot be counted: say so instead of under-reporting.
+    (base / "metrics.jsonl").unlink()
+    import pytest
+
+    with pytest.raises(FileNotFoundError, match="no metrics.jsonl"):
+        lineage(tuned)

@@ -1,7 +1,8 @@
-total_env_steps: 432537600
+total_env_steps: 157286400
 seed: 0
 chunk_iterations: 50
 keep_checkpoints: 3
+init_from: checkpoints/paper_full_learner
 env:
   num_obstacles: 300
   max_obstacles: 300
@@ -22,10 +23,12 @@ env:
   smooth_weight: 1.0
   safety_eps: 0.1
   success_reward: 100.0
-  collision_penalty: 50.0
-  abnormal_penalty: 20.0
+  collision_penalty: 150.0
+  abnormal_penalty: 150.0
   safe_distance: 1.0
   cost_margin_weight: 0.5
+  cost_ttc_weight: 0.0
+  ttc_horizon: 1.0
   forest:
     num_obstacles: 300
     max_obstacles: 300
@@ -103,7 +106,7 @@ ppo:
   unroll_length: 32
   num_minibatches: 8
   update_epochs: 4
-  learning_rate: 0.0003
+  learning_rate: 0.0001
   anneal_lr: true
   gamma: 0.99
   gae_lambda: 0.95
@@ -115,13 +118,7 @@ ppo:
   reward_scale: 0.1
   normalize_advantage: true
   safe: true
-  lambda_init: 0.0
+  lambda_init: 0.15
   lambda_lr: 0.05
   cost_limit: 0.03
-curriculum:
-- num_obstacles: 100
-  env_steps: 60000000
-- num_obstacles: 200
-  env_steps: 60000000
-- num_obstacles: 300
-  env_steps: 300000000
+curriculum: []

@@ -2,6 +2,7 @@ total_env_steps: 432537600
 seed: 1
 chunk_iterations: 50
 keep_checkpoints: 3
+init_from: ''
 env:
   num_obstacles: 300
   max_obstacles: 300
@@ -26,6 +27,8 @@ env:
   abnormal_penalty: 20.0
   safe_distance: 1.0
   cost_margin_weight: 0.5
+  cost_ttc_weight: 0.0
+  ttc_horizon: 1.0
   forest:
     num_obstacles: 300
     max_obstacles: 300

@@ -141,6 +141,8 @@ def train(
     from tqdm import tqdm
 
     run_dir = Path(run_dir)
+    # Fine-tuning: read (and check) the starting params before anything is compiled.
+    start_params = checkpoint.load_init_params(cfg.init_from, cfg) if cfg.init_from and not resume else None
     run_dir.mkdir(parents=True, exist_ok=True)
     prog = build_program(cfg)
     ends = [int(x) for x in np.cumsum(cfg.stage_iterations)]  # iteration at which each stage ends
@@ -182,9 +184,9 @@ def train(
     else:
         if step is not None:
             raise FileExistsError(f"{str(run_dir)!r} already holds checkpoints: pass --resume or another --run-dir")
-        if cfg.init_from:
-            params = checkpoint.load_init_params(cfg.init_from, cfg)
-            state = state.replace(params=jax.tree.map(lambda like, p: jnp.asarray(p, like.dtype), state.params, params))
+        if start_params is not None:
+            params = jax.tree.map(lambda like, p: jnp.asarray(p, like.dtype), state.params, start_params)
+            state = state.replace(params=params)
             print(f"params from {cfg.init_from} (fresh optimiser, lambda {cfg.ppo.lambda_init})")
         checkpoint.write_config(run_dir, cfg)
         logger.path.unlink(missing_ok=True)

@@ -60,7 +60,7 @@ class EnvConfig:
     # An extension (0: the paper's cost): + w_ttc * max over beams of clamp(1 - ttc / t_h, 0, 1),
     # ttc the time to close the gap (return distance - collision radius) to a beam's return at
     # the current closing speed along that beam. The proximity margin fires at d_safe whatever
-    # the speed (0.25 s before contact at 4 m/s, less than it takes to brake); this one fires
+    # the speed (0.2 s before contact at 4 m/s, less than it takes to brake); this one fires
     # t_h ahead at any speed and not at all when hovering beside a trunk.
     cost_ttc_weight: float = param(0.0, lo=0.0, doc="w_ttc")
     ttc_horizon: float = param(1.0, lo=0.0, lo_open=True, unit="s", doc="t_h")

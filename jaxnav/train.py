@@ -185,7 +185,9 @@ def train(
         if step is not None:
             raise FileExistsError(f"{str(run_dir)!r} already holds checkpoints: pass --resume or another --run-dir")
         if start_params is not None:
-            params = jax.tree.map(lambda like, p: jnp.asarray(p, like.dtype), state.params, start_params)
+            # Same dtype and sharding as the fresh params, so the compiled chunk takes them as is.
+            put = lambda like, p: jax.device_put(jnp.asarray(p, like.dtype), like.sharding)  # noqa: E731
+            params = jax.tree.map(put, state.params, start_params)
             state = state.replace(params=params)
             print(f"params from {cfg.init_from} (fresh optimiser, lambda {cfg.ppo.lambda_init})")
         checkpoint.write_config(run_dir, cfg)

@@ -49,11 +49,11 @@ def describe(ep: dict, look_back: int) -> dict:
         goal_distance=float(np.linalg.norm(pos[-1] - np.asarray(world.goal))),
     )
     if ep["outcome"] == "collision":
-        clear = float(forest.clearance_to_obstacles(world, jnp.asarray(pos[-1])))
+        dist = np.asarray(forest.obstacle_distances(world, jnp.asarray(pos[-1])))
+        hit = int(np.argmin(dist))  # the cylinder the collision test found nearest
+        clear = float(dist[hit])
         row["clearance_at_end"] = clear
         active = np.asarray(world.active)
-        radial = np.linalg.norm(np.asarray(world.xy) - pos[-1, :2], axis=-1) - np.asarray(world.radius)
-        hit = int(np.argmin(np.where(active, radial, np.inf)))
         to_axis = np.asarray(world.xy[hit]) - pos[-1, :2]
         heading = vel[:2]
         if np.linalg.norm(heading) > 1e-6 and clear < 0.3:  # an obstacle hit, not the boundary

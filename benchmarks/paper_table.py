@@ -43,7 +43,7 @@ def lineage(run: Path) -> list[Path]:
     chain = [Path(run)]
     while init := checkpoint.read_config(chain[0]).init_from:
         base = Path(init)
-        if not (base / "metrics.jsonl").is_file():
+        if not (base / checkpoint.METRICS_FILE).is_file():
             raise FileNotFoundError(f"{chain[0]} was fine-tuned from {init!r}, which has no metrics.jsonl to count")
         if base in chain:
             raise ValueError(f"init_from loop at {init!r}")
@@ -51,13 +51,13 @@ def lineage(run: Path) -> list[Path]:
     return chain
 
 
-def chained_metrics(run: Path) -> list[dict]:
-    """metrics.jsonl rows of `run` after those of the runs it was fine-tuned from: iterations
-    and env steps continue where the base ended, and each fine-tune is one more stage (so
-    learning curves mark it); `wall_s` restarts, as after a warm resume."""
+def chained_metrics(run: Path, chain: list[Path] | None = None) -> list[dict]:
+    """metrics.jsonl rows of `run` after those of the runs it was fine-tuned from (`chain`, its
+    `lineage`): iterations and env steps continue where the base ended, and each fine-tune is
+    one more stage (so learning curves mark it); `wall_s` restarts, as after a warm resume."""
     out: list[dict] = []
-    for r in lineage(run):
-        rows = [json.loads(x) for x in (r / "metrics.jsonl").read_text().splitlines() if x]
+    for r in chain or lineage(run):
+        rows = checkpoint.read_metrics(r)
         if out:
             last = out[-1]
             rows = [
@@ -79,7 +79,7 @@ def row_of(name: str, run: Path, eval_json: Path, card: str) -> dict:
     cfg = policy.config
     chain = lineage(run)
     curricula = [checkpoint.read_config(r).curriculum for r in chain]
-    metrics = chained_metrics(run)
+    metrics = chained_metrics(run, chain)
     ev = json.loads(eval_json.read_text())
     paper_key = name.split(" [")[0]
     return dict(

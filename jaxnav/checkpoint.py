@@ -10,6 +10,7 @@ every env), `learner` (params, optimiser state, lambda, rng, iteration, stage: a
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 from typing import Any
 
@@ -25,6 +26,7 @@ from jaxnav.configlib import ConfigError
 from jaxnav.env import EnvConfig
 
 CONFIG_FILE = "config.yaml"
+METRICS_FILE = "metrics.jsonl"  # one JSON row per training iteration (written by jaxnav.train)
 CHECKPOINT_DIR = "checkpoints"
 # The parts of a TrainState a warm resume keeps; the env state and episode sums are re-drawn.
 LEARNER_FIELDS = ("params", "opt_state", "lagrange", "rng", "iteration", "stage")
@@ -63,6 +65,11 @@ def read_config(run_dir: Path) -> config_lib.TrainConfig:
     if not path.is_file():
         raise FileNotFoundError(f"no {CONFIG_FILE} in {str(run_dir)!r}: not a jaxnav run directory")
     return config_lib.from_dict(yaml.safe_load(path.read_text()))
+
+
+def read_metrics(run_dir: str | Path) -> list[dict]:
+    """The rows of a run's metrics.jsonl, one per iteration."""
+    return [json.loads(x) for x in (Path(run_dir) / METRICS_FILE).read_text().splitlines() if x]
 
 
 def manager(run_dir: Path, keep: int = 3, keep_steps: tuple[int, ...] = ()) -> ocp.CheckpointManager:

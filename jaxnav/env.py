@@ -307,7 +307,7 @@ class NavEnv(Env):
     def ttc_margin(self, obstacles: jax.Array, quat: jax.Array, vel: jax.Array) -> jax.Array:
         """max over beams of clamp(1 - ttc / t_h, 0, 1); obstacles [36, 4] (m), vel world (m/s)."""
         cfg = self.config
-        dirs = lidar.beam_directions(cfg.lidar) @ quat_to_mat(quat).T  # world frame [36, 4, 3]
+        dirs = lidar.world_directions(quat, cfg.lidar)  # [36, 4, 3]
         closing = dirs @ vel  # speed toward each beam's return
         gap = jnp.maximum(obstacles - cfg.quadrotor.collision_radius, 0.0)
         reach = cfg.ttc_horizon * closing  # the gap closed within t_h

@@ -6,16 +6,15 @@ trajectories over the forest, and learning curves of a run.
 from __future__ import annotations
 
 import functools
-import json
 from collections.abc import Sequence
 from pathlib import Path
 
 import jax
 import numpy as np
 
+from jaxnav import checkpoint
 from jaxnav.env import EnvConfig, NavEnv
 from jaxnav.sim import forest, lidar, quadrotor
-from jaxnav.sim.math import quat_to_mat
 
 
 @functools.lru_cache(maxsize=8)
@@ -54,7 +53,7 @@ def record_episode(
 def _beam_segments(world, qpos: np.ndarray, cfg: EnvConfig) -> tuple[np.ndarray, np.ndarray]:
     pos, quat = qpos[:3], qpos[3:7]
     d = np.asarray(lidar.scan(jax.tree.map(jax.numpy.asarray, world), pos, quat, cfg.lidar)).reshape(-1)
-    dirs = np.asarray(lidar.beam_directions(cfg.lidar)).reshape(-1, 3) @ np.asarray(quat_to_mat(quat)).T
+    dirs = np.asarray(lidar.world_directions(jax.numpy.asarray(quat), cfg.lidar)).reshape(-1, 3)
     return np.broadcast_to(pos, dirs.shape), pos + dirs * d[:, None], d < cfg.lidar.range
 
 
@@ -189,7 +188,7 @@ def learning_curves(
     labels = list(labels) if labels is not None else [r.name for r in runs]
     fig, axes = plt.subplots(2, 2, figsize=(10, 6), sharex=True)
     for run, label in zip(runs, labels, strict=True):
-        rows = [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines() if x]
+        rows = checkpoint.read_metrics(run)
         steps = np.array([r["env_steps"] for r in rows])
         switches, resumes = curve_marks(rows)
         for ax, key in zip(axes.flat, ("episode_return", "success_rate", "mean_step_cost", "lagrange"), strict=True):

@@ -97,7 +97,7 @@ class Logger:
     """metrics.jsonl + TensorBoard, one row per iteration."""
 
     def __init__(self, run_dir: Path):
-        self.path = run_dir / "metrics.jsonl"
+        self.path = run_dir / checkpoint.METRICS_FILE
         self.tb = None
         try:
             from tensorboardX import SummaryWriter
@@ -260,7 +260,8 @@ def _plot(run_dir: Path) -> None:
     """learning_curves.png (return, success, cost, lambda; stage switches marked) in the run dir."""
     from jaxnav import render
 
-    if (run_dir / "metrics.jsonl").exists() and (run_dir / "metrics.jsonl").stat().st_size:
+    metrics = run_dir / checkpoint.METRICS_FILE
+    if metrics.exists() and metrics.stat().st_size:
         render.learning_curves(run_dir)
 
 

@@ -138,12 +138,17 @@ def _push_out(xy: jax.Array, centre: jax.Array, need: jax.Array) -> jax.Array:
     return jnp.where((dist < need)[:, None], centre + unit * (need + 1e-3)[:, None], xy)
 
 
-def clearance_to_obstacles(forest: Forest, pos: jax.Array) -> jax.Array:
-    """Distance (m) from point `pos` [3] to the nearest active cylinder's surface (0 inside)."""
+def obstacle_distances(forest: Forest, pos: jax.Array) -> jax.Array:
+    """Distance (m) from point `pos` [3] to each cylinder's surface (0 inside, inf if inactive), [N]."""
     radial = jnp.linalg.norm(forest.xy - pos[:2], axis=-1) - forest.radius
     above = pos[2] - forest.height
     dist = jnp.sqrt(jnp.maximum(radial, 0.0) ** 2 + jnp.maximum(above, 0.0) ** 2)
-    return jnp.min(jnp.where(forest.active, dist, jnp.inf))
+    return jnp.where(forest.active, dist, jnp.inf)
+
+
+def clearance_to_obstacles(forest: Forest, pos: jax.Array) -> jax.Array:
+    """Distance (m) from point `pos` [3] to the nearest active cylinder's surface (0 inside)."""
+    return jnp.min(obstacle_distances(forest, pos))
 
 
 def to_mjcf(forest: Forest, drone_xml: str = "", name: str = "forest") -> str:

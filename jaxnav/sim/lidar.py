@@ -51,6 +51,11 @@ def beam_directions(cfg: LidarConfig) -> jax.Array:
     return jnp.asarray(dirs, jnp.float32)
 
 
+def world_directions(quat: jax.Array, cfg: LidarConfig) -> jax.Array:
+    """Unit beam directions in the world frame for body attitude `quat`, [num_azimuth, num_elevation, 3]."""
+    return beam_directions(cfg) @ quat_to_mat(quat).T
+
+
 def _cylinder_hits(origin: jax.Array, dirs: jax.Array, xy, radius, height, valid) -> jax.Array:
     """Nearest hit distance per beam against K cylinders; dirs [M, 3] -> [M] (inf for no hit)."""
     p = origin[:2] - xy  # [K, 2]: sensor relative to each axis
@@ -87,7 +92,7 @@ def scan_split(forest: Forest, pos: jax.Array, quat: jax.Array, cfg: LidarConfig
     """(obstacle distances, ground distances) (m), each [num_azimuth, num_elevation], clipped
     to cfg.range. The sensor reading is their minimum (`scan`); rewards and costs use the
     obstacle part, so flying at the nominal altitude is not penalised for seeing the floor."""
-    dirs = beam_directions(cfg).reshape(-1, 3) @ quat_to_mat(quat).T  # world frame [M, 3]
+    dirs = world_directions(quat, cfg).reshape(-1, 3)  # [M, 3]
     n_slots = forest.xy.shape[0]
     if 0 < cfg.cull_k < n_slots:
         idx = nearest_slots(forest, pos, cfg.cull_k)

@@ -27,6 +27,7 @@ import jax
 
 from jaxnav import checkpoint
 from jaxnav.agents.networks import NetworkConfig, count_params, make_network
+from jaxnav.evaluate import wilson
 
 # Table I of the paper (success rate; 128 evaluation episodes, judging by the 1/128 steps).
 PAPER = {
@@ -176,6 +177,60 @@ def markdown(rows: list[dict]) -> str:
     return "\n".join(out) + "\n"
 
 
+POOLED = ("success_rate", "collision_rate", "timeout_rate", "abnormal_rate")
+
+
+def pool_seeds(label: str, rows: list[dict]) -> dict:
+    """One recipe over several seeds: per density, each outcome's rate over all their episodes
+    (a Wilson interval of the pooled count: the spread of episodes, not of seeds) and the
+    per-seed range (the spread of seeds), with the seeds' env steps and wall-clock ranges."""
+    if len(rows) < 2:
+        raise ValueError(f"pooling {label!r} needs at least 2 rows, got {len(rows)}")
+    out: dict = dict(label=label, methods=[r["method"] for r in rows], seeds=[r["seed"] for r in rows], eval={})
+    for d in DENSITIES:
+        evs = [r["eval"][d] for r in rows if d in r["eval"]]
+        if len(evs) != len(rows):
+            continue
+        n = sum(e["episodes"] for e in evs)
+        dens: dict = {"episodes": n}
+        for key in POOLED:
+            k = round(sum(e[key] * e["episodes"] for e in evs))
+            dens[key] = k / n
+            dens[f"{key}_ci95"] = wilson(k, n)
+            dens[f"{key}_per_seed"] = [e[key] for e in evs]
+        out["eval"][d] = dens
+    out["env_steps"] = [r["env_steps"] for r in rows]
+    out["train_wall_s"] = [r["train_wall_s"] for r in rows]
+    return out
+
+
+def pooled_markdown(pools: list[dict]) -> str:
+    """The pooled rows: rate over all seeds' episodes [95% CI] (per-seed min-max)."""
+    out = [
+        "| recipe | seeds | "
+        + " | ".join(f"SR ({d}) [95% CI] (seed range) / paper" for d in DENSITIES)
+        + " | collision (300) [95% CI] (seed range) | train wall-clock per seed |",
+        "| --- | --- | " + " | ".join("---" for _ in DENSITIES) + " | --- | --- |",
+    ]
+    paper = PAPER["Ours (Full)"][3]
+
+    def cell(ev: dict | None, key: str) -> str:
+        if ev is None:
+            return "-"
+        lo, hi = ev[f"{key}_ci95"]
+        per = ev[f"{key}_per_seed"]
+        return f"{ev[key]:.3f} [{lo:.3f}, {hi:.3f}] ({min(per):.3f}-{max(per):.3f})"
+
+    for p in pools:
+        walls = [w / 60 for w in p["train_wall_s"]]
+        out.append(
+            f"| {p['label']} | {', '.join(map(str, p['seeds']))} | "
+            + " | ".join(f"{cell(p['eval'].get(d), 'success_rate')} / {paper[d]}" for d in DENSITIES)
+            + f" | {cell(p['eval'].get('300'), 'collision_rate')} | {min(walls):.1f}-{max(walls):.1f} min |"
+        )
+    return "\n".join(out) + "\n"
+
+
 def combine(old: list[dict], new: list[dict], first: bool = False) -> list[dict]:
     """The table's rows: `old` without those `new` replaces (same method name), then `new`
     (or `new` first)."""
@@ -191,6 +246,14 @@ def main() -> None:
     p.add_argument("--append", action="store_true", help="keep the rows already in OUT/table1.json")
     p.add_argument("--first", action="store_true", help="put the new rows before the kept ones (the shipped model)")
     p.add_argument("--out", default="results/paper")
+    p.add_argument(
+        "--pool",
+        nargs="+",
+        action="append",
+        default=[],
+        metavar="LABEL METHOD",
+        help="also pool the table rows METHOD... (one recipe, several seeds) as LABEL",
+    )
     args = p.parse_args()
     for r in args.row:
         if len(r) not in (3, 4):
@@ -200,15 +263,23 @@ def main() -> None:
         by_name.setdefault(r[0], []).append(row_of(r[0], Path(r[1]), Path(r[2]), r[3] if len(r) == 4 else args.card))
     new = [rs[0] if len(rs) == 1 else merge_density_rows(rs) for rs in by_name.values()]
     out = Path(args.out)
-    old = (
-        json.loads((out / "table1.json").read_text())["rows"] if args.append and (out / "table1.json").exists() else []
-    )
-    rows = combine(old, new, first=args.first)
+    kept = json.loads((out / "table1.json").read_text()) if args.append and (out / "table1.json").exists() else {}
+    rows = combine(kept.get("rows", []), new, first=args.first)
+    by_method = {r["method"]: r for r in rows}
+    # Kept pools are recomputed, so that they follow rows replaced in this call.
+    asked = {label for label, *_ in args.pool}
+    specs = [[q["label"], *q["methods"]] for q in kept.get("pooled", []) if q["label"] not in asked] + args.pool
+    for label, *methods in specs:
+        missing = [m for m in methods if m not in by_method]
+        if missing:
+            p.error(f"--pool {label!r}: no table row named {missing}")
+    pools = [pool_seeds(label, [by_method[m] for m in methods]) for label, *methods in specs]
     out.mkdir(parents=True, exist_ok=True)
-    table = {"rows": rows, "paper": {k: v[3] for k, v in PAPER.items()}}
+    table = {"rows": rows, "pooled": pools, "paper": {k: v[3] for k, v in PAPER.items()}}
     (out / "table1.json").write_text(json.dumps(table, indent=2))
-    (out / "table1.md").write_text(markdown(rows))
-    print(markdown(rows))
+    md = markdown(rows) + ("\nSeeds pooled:\n\n" + pooled_markdown(pools) if pools else "")
+    (out / "table1.md").write_text(md)
+    print(md)
 
 
 if __name__ == "__main__":

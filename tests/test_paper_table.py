@@ -1,6 +1,6 @@
 """The Table I tools: wall-clock over warm-resumed calls, per-density rows, the ablation archives."""
 
-from benchmarks.paper_table import combine, markdown, merge_density_rows, total_wall_s
+from benchmarks.paper_table import combine, markdown, merge_density_rows, pool_seeds, pooled_markdown, total_wall_s
 
 
 def test_wall_clock_sums_the_calls_of_a_warm_resumed_run():
@@ -55,6 +55,29 @@ def test_ablation_archive_packs_each_variant_apart(tmp_path):
         names = set(tar.getnames())
     assert "ppo_dsc_100/checkpoints/5/params" in names and "ppo_dsc_300" in names
     assert not any(n.startswith("ppo_dsc_safe") for n in names)
+
+
+def test_seeds_pool_their_episodes_and_keep_each_seeds_rate():
+    from jaxnav.evaluate import wilson
+
+    rows = []
+    for seed, (sr, n) in enumerate([(0.96, 1000), (0.95, 1000), (0.91, 500)]):
+        row = fake_row("300", 100_000_000, 60.0 * (seed + 1), sr)
+        row["eval"]["300"]["episodes"] = n
+        rows.append(dict(row, method=f"Ours (Full) [seed {seed}]", seed=seed))
+    pool = pool_seeds("recipe", rows)
+    ev = pool["eval"]["300"]
+    assert ev["episodes"] == 2500 and pool["seeds"] == [0, 1, 2]
+    assert ev["success_rate"] == (960 + 950 + 455) / 2500  # episode-weighted, not the mean of seeds
+    assert ev["success_rate_ci95"] == wilson(2365, 2500)
+    assert ev["collision_rate_per_seed"] == [rows[i]["eval"]["300"]["collision_rate"] for i in range(3)]
+    assert "100" not in pool["eval"]  # no seed was evaluated there
+    line = pooled_markdown([pool]).splitlines()[-1]
+    assert "| recipe | 0, 1, 2 |" in line and "(0.910-0.960) / 0.94531" in line and "1.0-3.0 min" in line
+    import pytest
+
+    with pytest.raises(ValueError, match="at least 2"):
+        pool_seeds("one", rows[:1])
 
 
 def test_new_rows_replace_rows_of_the_same_name_and_go_last_or_first():

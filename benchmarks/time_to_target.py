@@ -1,0 +1,192 @@
+"""Wall-clock from nothing to a policy that meets the paper's success rates (issue #5's time to target).
+
+    python -m benchmarks.time_to_target --run-dir /tmp/ttt configs/paper.yaml configs/finetune_300.yaml
+    python -m benchmarks.time_to_target --run-dir /tmp/ttt --stop-after-minutes 8 ... seed=2   # again to go on
+
+The configs are phases trained one after the other into RUN_DIR/<i>-<config stem>; every phase
+after the first starts from the one before (its `init_from` is set to it). `key=value`
+overrides apply to every phase. Each call trains what is left: a finished phase is skipped, an
+unfinished one resumes from its checkpoint (env state included, so bit-for-bit), so a recipe
+longer than one command's time limit runs as several calls of the same command
+(`--stop-after-minutes`). Once every phase is done, the last one's policy is evaluated on
+fixed-seed episodes at each density and checked against the targets (default: the paper's
+0.969 / 0.953 / 0.945).
+
+Training wall-clock is the sum over every call of every phase (metrics.jsonl's `wall_s`, compiles
+included). A call's startup (building the program, compiling the chunk, drawing the first
+state) is its first chunk's `wall_s` less that chunk's compute time. The evaluation's time is
+shown apart and not counted.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+from benchmarks.common import print_table, write_json
+from benchmarks.paper_table import PAPER, total_wall_s
+from jaxnav import checkpoint
+from jaxnav import config as config_lib
+from jaxnav.configlib import ConfigError
+
+DENSITIES = (100, 200, 300)
+TARGETS = tuple(PAPER["Ours (Full)"][3][str(d)] for d in DENSITIES)
+
+
+def phase_configs(configs: list[str], run_dir: Path, overrides: list[str]) -> list[tuple[Path, config_lib.TrainConfig]]:
+    """(run dir, config) of each phase; phase i > 0 starts from phase i - 1's run dir."""
+    out: list[tuple[Path, config_lib.TrainConfig]] = []
+    for i, path in enumerate(configs):
+        extra = [f"init_from={out[-1][0]}"] if out else []
+        cfg = config_lib.load(path, [*overrides, *extra])
+        if not out and cfg.init_from:
+            raise ConfigError(f"{path}: the first phase must start from scratch (init_from={cfg.init_from!r})")
+        out.append((run_dir / f"{i}-{Path(path).stem}", cfg))
+    return out
+
+
+def done_iterations(run: Path) -> int:
+    """Iterations `run` has checkpointed (0 if none)."""
+    if not (run / checkpoint.CHECKPOINT_DIR).is_dir():
+        return 0
+    return checkpoint.manager(run).latest_step() or 0
+
+
+def call_startups(metrics: list[dict], batch: int) -> list[float]:
+    """Each training call's seconds before its first chunk's compute: program build, compile,
+    first state. A call starts where `wall_s` drops; rows of one chunk share their `wall_s`."""
+    out, prev = [], None
+    for m in metrics:
+        if prev is None or m["wall_s"] < prev:
+            chunk = sum(1 for r in metrics if r["wall_s"] == m["wall_s"])
+            out.append(m["wall_s"] - chunk * batch / m["steps_per_s"])
+        prev = m["wall_s"]
+    return out
+
+
+def phase_summary(run: Path, cfg: config_lib.TrainConfig) -> dict:
+    metrics = checkpoint.read_metrics(run)
+    startups = call_startups(metrics, cfg.ppo.batch_size)
+    return dict(
+        run=str(run),
+        env_steps=metrics[-1]["env_steps"] if metrics else 0,
+        iterations=metrics[-1]["iteration"] if metrics else 0,
+        train_wall_s=total_wall_s([m["wall_s"] for m in metrics]),
+        calls=len(startups),
+        startup_s=startups,
+    )
+
+
+def train_phases(phases: list[tuple[Path, config_lib.TrainConfig]], stop_after_s: float | None, quiet: bool) -> bool:
+    """Train what is left of every phase; False if the time limit stopped it first."""
+    from jaxnav.train import train
+
+    t0 = time.perf_counter()
+    for run, cfg in phases:
+        done = done_iterations(run)
+        if done >= cfg.num_iterations:
+            continue
+        if done:
+            diff = checkpoint.config_diff(config_lib.to_dict(checkpoint.read_config(run)), config_lib.to_dict(cfg))
+            if diff:
+                raise ConfigError(f"{run} was started with another config: {diff} (use another --run-dir)")
+        left = None if stop_after_s is None else stop_after_s - (time.perf_counter() - t0)
+        if left is not None and left <= 0:
+            return False
+        print(f"phase {run.name}: iteration {done} of {cfg.num_iterations}")
+        train(cfg, run, resume=bool(done), quiet=quiet, stop_after_s=left)
+        if done_iterations(run) < cfg.num_iterations:
+            return False
+    return True
+
+
+def evaluate(run: Path, episodes: int) -> tuple[dict, float]:
+    """Summaries at each density of `run`'s policy, and the seconds the evaluation took."""
+    from jaxnav.evaluate import rollout_episodes, summarize
+
+    t0 = time.perf_counter()
+    policy = checkpoint.load_policy(run)
+    table = {str(n): summarize(rollout_episodes(policy, policy.env_config, n, episodes, seed=0)) for n in DENSITIES}
+    return table, time.perf_counter() - t0
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("configs", nargs="+", help="phase configs (YAML) and then key=value overrides for all of them")
+    p.add_argument("--run-dir", required=True, help="one folder per phase goes here; run again to go on")
+    p.add_argument("--stop-after-minutes", type=float, help="checkpoint and stop this call after this much training")
+    p.add_argument("--episodes", type=int, default=1024, help="evaluation episodes per density")
+    p.add_argument("--targets", type=float, nargs=3, default=TARGETS, metavar=("SR100", "SR200", "SR300"))
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+    p.add_argument("--json", help="write the result here")
+    args = p.parse_args(argv)
+    configs = [c for c in args.configs if "=" not in c]
+    overrides = [c for c in args.configs if "=" in c]
+    try:
+        if not configs:
+            raise ConfigError("give at least one phase config (YAML)")
+        if args.episodes < 1:
+            raise ConfigError(f"--episodes={args.episodes}: must be at least 1")
+        for t in args.targets:
+            if not 0.0 <= t <= 1.0:
+                raise ConfigError(f"--targets {t}: a success rate must be in [0, 1]")
+        phases = phase_configs(configs, Path(args.run_dir), overrides)
+        stop = args.stop_after_minutes * 60 if args.stop_after_minutes else None
+        finished = train_phases(phases, stop, args.quiet)
+    except (ConfigError, FileNotFoundError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    rows = [dict(phase=run.name, **phase_summary(run, cfg)) for run, cfg in phases if done_iterations(run)]
+    shown = [dict(r, startup_per_call_s=" + ".join(f"{s:.1f}" for s in r["startup_s"])) for r in rows]
+    print_table(shown, ["phase", "iterations", "env_steps", "calls", "startup_per_call_s", "train_wall_s"])
+    total_wall = sum(r["train_wall_s"] for r in rows)
+    total_steps = sum(r["env_steps"] for r in rows)
+    startup = sum(sum(r["startup_s"]) for r in rows)
+    print(f"training: {total_steps:,} env steps, {total_wall / 60:.2f} min wall-clock ({startup:.0f} s of it startup)")
+    result: dict = dict(
+        configs=configs,
+        overrides=overrides,
+        phases=rows,
+        total_env_steps=total_steps,
+        total_train_wall_s=total_wall,
+        total_startup_s=startup,
+        finished=finished,
+    )
+    if not finished:
+        print("stopped before the last phase finished: run the same command again to go on")
+        write_json(args.json, **result)
+        return 3
+    table, eval_s = evaluate(phases[-1][0], args.episodes)
+    met = {str(d): table[str(d)]["success_rate"] >= t for d, t in zip(DENSITIES, args.targets, strict=True)}
+    print_table(
+        [
+            dict(
+                obstacles=d,
+                success=table[str(d)]["success_rate"],
+                ci95=" - ".join(f"{x:.3f}" for x in table[str(d)]["ci95"]["success_rate"]),
+                target=t,
+                met=met[str(d)],
+            )
+            for d, t in zip(DENSITIES, args.targets, strict=True)
+        ],
+        ["obstacles", "success", "ci95", "target", "met"],
+    )
+    verdict = "all targets met" if all(met.values()) else "targets missed"
+    print(f"{verdict} after {total_wall / 60:.2f} min of training (evaluation: {eval_s:.0f} s, not counted)")
+    write_json(
+        args.json,
+        **result,
+        episodes=args.episodes,
+        targets=dict(zip(map(str, DENSITIES), args.targets, strict=True)),
+        eval=table,
+        eval_s=eval_s,
+        met=met,
+        all_met=all(met.values()),
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,51 @@
+"""benchmarks/time_to_target.py: phases chained by init_from, per-call startup, resumable calls."""
+
+import json
+
+import pytest
+
+from benchmarks.time_to_target import call_startups, main, phase_configs
+from jaxnav.configlib import ConfigError
+
+
+def test_each_phase_starts_from_the_one_before_and_overrides_reach_all(tmp_path):
+    phases = phase_configs(["configs/paper.yaml", "configs/finetune_300.yaml"], tmp_path, ["seed=2"])
+    (run0, cfg0), (run1, cfg1) = phases
+    assert run0 == tmp_path / "0-paper" and run1 == tmp_path / "1-finetune_300"
+    assert cfg0.init_from == "" and cfg1.init_from == str(run0)  # not finetune_300.yaml's own base
+    assert cfg0.seed == cfg1.seed == 2
+    with pytest.raises(ConfigError, match="first phase must start from scratch"):
+        phase_configs(["configs/finetune_300.yaml"], tmp_path, [])
+
+
+def test_startup_is_each_calls_first_chunk_wall_less_its_compute():
+    batch = 1000
+    # Call 1: two chunks of 2 iterations (1 s of compute each, after 30 s of compile);
+    # call 2 (a resume, wall_s restarts): one chunk of 1 iteration, 0.5 s, after 20 s.
+    rows = [dict(wall_s=31.0, steps_per_s=2000.0)] * 2 + [dict(wall_s=32.0, steps_per_s=2000.0)] * 2
+    rows += [dict(wall_s=20.5, steps_per_s=2000.0)]
+    assert call_startups(rows, batch) == [30.0, 20.0]
+
+
+@pytest.mark.slow
+def test_a_stopped_recipe_goes_on_where_it_stopped_and_is_evaluated(tmp_path, capsys):
+    args = ["--run-dir", str(tmp_path / "r"), "--quiet", "--episodes", "4", "--targets", "0", "0", "0"]
+    args += ["configs/smoke.yaml", "configs/smoke.yaml", "total_env_steps=4096", "chunk_iterations=1"]
+    # A limit below one chunk: the first call checkpoints phase 0 after one chunk and stops.
+    assert main([*args, "--stop-after-minutes", "0.001", "--json", str(tmp_path / "a.json")]) == 3
+    first = json.loads((tmp_path / "a.json").read_text())
+    assert not first["finished"] and [p["iterations"] for p in first["phases"]] == [1]
+    assert main([*args, "--json", str(tmp_path / "b.json")]) == 0
+    out = json.loads((tmp_path / "b.json").read_text())
+    assert out["finished"] and out["all_met"] and set(out["eval"]) == {"100", "200", "300"}
+    p0, p1 = out["phases"]
+    assert (p0["iterations"], p0["calls"], p1["iterations"], p1["calls"]) == (2, 2, 2, 1)
+    assert out["total_env_steps"] == 2 * 4096
+    assert out["total_train_wall_s"] == pytest.approx(p0["train_wall_s"] + p1["train_wall_s"])
+    assert all(0 < s < p0["train_wall_s"] for s in p0["startup_s"])
+    # A third call trains nothing; a phase left unfinished under another config is refused.
+    assert main([*args, "--json", str(tmp_path / "c.json")]) == 0
+    assert json.loads((tmp_path / "c.json").read_text())["phases"] == out["phases"]
+    bad = [a if a != "total_env_steps=4096" else "total_env_steps=8192" for a in args]
+    assert main(bad) == 2
+    assert "was started with another config" in capsys.readouterr().err

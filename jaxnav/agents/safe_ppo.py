@@ -245,7 +245,7 @@ def make_program(
             opt_state=optimizer.init(params),
             lagrange=jnp.asarray(cfg.lambda_init if cfg.safe else 0.0, jnp.float32),
             env_state=env_state,
-            episode=EpisodeAcc(zeros, zeros, zeros),
+            episode=shard(EpisodeAcc(zeros, zeros, zeros)),  # as the chunks return it: one compiled input layout
             rng=k_run,
             iteration=jnp.zeros((), jnp.int32),
             stage=jnp.zeros((), jnp.int32),

@@ -81,20 +81,31 @@ def manager(run_dir: Path, keep: int = 3, keep_steps: tuple[int, ...] = ()) -> o
     return ocp.CheckpointManager(Path(run_dir).absolute() / CHECKPOINT_DIR, options=opts)
 
 
-def save(mgr: ocp.CheckpointManager, step: int, state: Any, cfg: config_lib.TrainConfig) -> None:
-    """Save `state` as checkpoint `step` (blocks until the files are complete)."""
+def save(mgr: ocp.CheckpointManager, step: int, state: Any, cfg: config_lib.TrainConfig, wait: bool = True) -> None:
+    """Save `state` as checkpoint `step`.
+
+    orbax writes copies of the arrays, so the caller may donate `state` to the next training
+    chunk at once. With `wait=False` the files are written in the
+    background, overlapping the next chunk (orbax waits for a save before starting the next;
+    call `mgr.wait_until_finished()` before reading them). A step counts only once orbax has
+    committed all of its files, so an interrupted write leaves the previous checkpoint latest.
+    """
+    # The learner and the params again on their own: a warm resume and load_policy read them
+    # without the env state.
+    items = {"state": _to_saveable(state), "learner": _to_saveable(_learner(state)), "params": state.params}
+    # Device copies (about 75 MB for the paper config, microseconds on a GPU) that only orbax
+    # holds: a background write must not read buffers the next chunk has donated. They stay
+    # jax arrays, so a restore still checks shapes against its target.
+    copies = jax.tree.map(lambda x: x.copy(), items)
     mgr.save(
         step,
         args=ocp.args.Composite(
-            state=ocp.args.StandardSave(_to_saveable(state)),
-            # The learner and the params again on their own: a warm resume and load_policy read
-            # them without the env state.
-            learner=ocp.args.StandardSave(_to_saveable(_learner(state))),
-            params=ocp.args.StandardSave(state.params),
+            **{k: ocp.args.StandardSave(v) for k, v in copies.items()},
             config=ocp.args.JsonSave(config_lib.to_dict(cfg)),
         ),
     )
-    mgr.wait_until_finished()
+    if wait:
+        mgr.wait_until_finished()
 
 
 def _learner(state: Any) -> dict[str, Any]:

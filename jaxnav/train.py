@@ -201,56 +201,64 @@ def train(
     last: dict = {}
     compiled: dict[int, object] = {}  # chunk length -> executable (the last chunk may be shorter)
     chunks = 0
-    while it < total:
-        # The time limit lets at least one chunk run, so a stopped run always has a checkpoint.
-        if (max_chunks is not None and chunks >= max_chunks) or (
-            stop_after_s is not None and chunks and time.perf_counter() - t0 > stop_after_s
-        ):
-            bar.write(f"stopping early after iteration {it}: resume with --resume --run-dir {run_dir}")
-            break
-        chunks += 1
-        stage = next(i for i, end in enumerate(ends) if it < end)
-        if cfg.curriculum and stage != int(state.stage):
-            state = enter_stage(state, stage)
-            bar.write(f"stage {stage}: {cfg.curriculum[stage].num_obstacles} obstacles, actor head re-initialised")
-        n = min(cfg.chunk_iterations, ends[stage] - it)
-        if n not in compiled:
+    try:
+        while it < total:
+            # The time limit lets at least one chunk run, so a stopped run always has a checkpoint.
+            if (max_chunks is not None and chunks >= max_chunks) or (
+                stop_after_s is not None and chunks and time.perf_counter() - t0 > stop_after_s
+            ):
+                bar.write(f"stopping early after iteration {it}: resume with --resume --run-dir {run_dir}")
+                break
+            chunks += 1
+            stage = next(i for i, end in enumerate(ends) if it < end)
+            if cfg.curriculum and stage != int(state.stage):
+                state = enter_stage(state, stage)
+                bar.write(f"stage {stage}: {cfg.curriculum[stage].num_obstacles} obstacles, actor head re-initialised")
+            n = min(cfg.chunk_iterations, ends[stage] - it)
+            if n not in compiled:
+                tc = time.perf_counter()
+                compiled[n] = jax.jit(prog.run, static_argnums=1, donate_argnums=0).lower(state, n).compile()
+                bar.write(f"compiled the training chunk ({n} iterations) in {time.perf_counter() - tc:.1f} s")
+            chunk = compiled[n]
             tc = time.perf_counter()
-            compiled[n] = jax.jit(prog.run, static_argnums=1, donate_argnums=0).lower(state, n).compile()
-            bar.write(f"compiled the training chunk ({n} iterations) in {time.perf_counter() - tc:.1f} s")
-        chunk = compiled[n]
-        tc = time.perf_counter()
-        new_state, metrics = chunk(state)
-        rows = _host_metrics(metrics)
-        dt = time.perf_counter() - tc
-        for i, r in enumerate(rows):
-            r["iteration"] = it + i + 1
-            r["env_steps"] = (it + i + 1) * batch
-            r["steps_per_s"] = n * batch / dt
-            r["wall_s"] = time.perf_counter() - t0
-            r["stage"] = stage
-            r["chunk_compiles"] = len(compiled)
-        bad = [r["iteration"] for r in rows if not all(math.isfinite(v) for v in r.values())]
-        if bad:
-            good = mgr.latest_step()
-            where = run_dir / checkpoint.CHECKPOINT_DIR / str(good) if good is not None else "none"
-            msg = f"non-finite loss or metrics at iteration {bad[0]}: training stopped. Last good checkpoint: {where}"
-            bar.close()
-            _plot(run_dir)
-            raise FloatingPointError(msg)
-        state = new_state
-        it += n
-        logger.write(rows)
-        checkpoint.save(mgr, it, state, cfg)
-        last = rows[-1]
-        bar.update(n * batch)
-        bar.set_postfix(
-            sps=f"{last['steps_per_s']:,.0f}",
-            success=f"{last['success_rate']:.2f}",
-            ret=f"{last['episode_return']:.1f}",
-            cost=f"{last['mean_step_cost']:.3f}",
-            lam=f"{last['lagrange']:.3f}",
-        )
+            new_state, metrics = chunk(state)
+            rows = _host_metrics(metrics)
+            dt = time.perf_counter() - tc
+            for i, r in enumerate(rows):
+                r["iteration"] = it + i + 1
+                r["env_steps"] = (it + i + 1) * batch
+                r["steps_per_s"] = n * batch / dt
+                r["wall_s"] = time.perf_counter() - t0
+                r["stage"] = stage
+                r["chunk_compiles"] = len(compiled)
+            bad = [r["iteration"] for r in rows if not all(math.isfinite(v) for v in r.values())]
+            if bad:
+                mgr.wait_until_finished()  # the save in flight is of the last good chunk
+                good = mgr.latest_step()
+                where = run_dir / checkpoint.CHECKPOINT_DIR / str(good) if good is not None else "none"
+                msg = (
+                    f"non-finite loss or metrics at iteration {bad[0]}: training stopped. Last good checkpoint: {where}"
+                )
+                bar.close()
+                _plot(run_dir)
+                raise FloatingPointError(msg)
+            state = new_state
+            it += n
+            logger.write(rows)
+            # Written while the next chunk runs (on an H100 the synchronous save took about 0.7 s
+            # per 12.7 s chunk); the loop's `finally` waits for the last one.
+            checkpoint.save(mgr, it, state, cfg, wait=False)
+            last = rows[-1]
+            bar.update(n * batch)
+            bar.set_postfix(
+                sps=f"{last['steps_per_s']:,.0f}",
+                success=f"{last['success_rate']:.2f}",
+                ret=f"{last['episode_return']:.1f}",
+                cost=f"{last['mean_step_cost']:.3f}",
+                lam=f"{last['lagrange']:.3f}",
+            )
+    finally:
+        mgr.wait_until_finished()  # no checkpoint left half-written at return or on an error
     bar.close()
     _plot(run_dir)
     return last

@@ -105,6 +105,28 @@ def test_exported_learner_warm_resumes_with_the_same_learner(tmp_path, tiny_cfg,
         checkpoint.export_policy(checkpoint.export_policy(one_chunk_run, tmp_path / "p"), tmp_path / "q", learner=True)
 
 
+def test_a_background_save_survives_the_state_being_freed(tmp_path, tiny_cfg, one_chunk_run):
+    """The training loop donates the state to the next chunk while its checkpoint is written
+    (save(wait=False)): freeing every device buffer right after save returns must not change
+    the files."""
+    from jaxnav.train import build_program
+
+    like = jax.jit(build_program(tiny_cfg).init)(jax.random.key(1))
+    state, _ = checkpoint.restore(checkpoint.manager(one_chunk_run), like)
+    expected = jax.device_get(checkpoint._to_saveable(state))
+    mgr = checkpoint.manager(tmp_path / "run")
+    checkpoint.write_config(tmp_path / "run", tiny_cfg)
+    checkpoint.save(mgr, 2, state, tiny_cfg, wait=False)
+    for x in jax.tree.leaves(state):
+        x.delete()  # what donation does to the buffers
+    assert all(x.is_deleted() for x in jax.tree.leaves(state))
+    mgr.wait_until_finished()
+    restored, saved_cfg = checkpoint.restore(checkpoint.manager(tmp_path / "run"), like)
+    assert leaves_equal(checkpoint._to_saveable(restored), expected)
+    assert saved_cfg == C.to_dict(tiny_cfg)
+    assert leaves_equal(checkpoint.load_policy(tmp_path / "run").params, restored.params)
+
+
 def test_load_policy_is_jittable_and_vmappable(tiny_cfg, one_chunk_run):
     assert (one_chunk_run / "learning_curves.png").stat().st_size > 10_000
     policy = checkpoint.load_policy(one_chunk_run)
@@ -259,3 +281,33 @@ def test_smoke_training_improves_return_on_fixed_seeds(tmp_path, dtype, optimize
     gain = after["return"].mean() - before["return"].mean()
     print("return before", before["return"].mean(), "after", after["return"].mean())
     assert gain > 100.0 and after["success"].mean() >= 0.4
+
+
+TWO_DEVICE_RUN = """
+import jax, numpy as np, sys
+from jaxnav import config as C, checkpoint
+from jaxnav.train import train
+assert jax.device_count() == 2, jax.devices()
+cfg = C.load("configs/smoke.yaml", ["ppo.num_envs=8", "ppo.unroll_length=8", "ppo.num_minibatches=2",
+    "ppo.update_epochs=1", "chunk_iterations=2", "total_env_steps=384", "network.encoder=mlp", "network.mlp_hidden=32"])
+root = sys.argv[1]
+train(cfg, root + "/full", quiet=True)  # 3 chunks: the second takes the first's output layout
+train(cfg, root + "/split", quiet=True, max_chunks=1)
+train(cfg, root + "/split", resume=True, quiet=True)
+a, b = (checkpoint.load_policy(root + r).params for r in ("/full", "/split"))
+assert all(np.array_equal(x, y) for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b))), "resume differs"
+"""
+
+
+@pytest.mark.slow  # three runs compiled for two CPU "devices": about 1.5 minutes
+def test_training_on_two_devices_runs_every_chunk_and_resumes_bit_for_bit(tmp_path):
+    import os
+    import subprocess
+    import sys
+
+    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2", "JAX_PLATFORMS": "cpu"}
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    r = subprocess.run(
+        [sys.executable, "-c", TWO_DEVICE_RUN, str(tmp_path)], env=env, cwd=root, capture_output=True, text=True
+    )
+    assert r.returncode == 0, r.stdout + r.stderr[-3000:]

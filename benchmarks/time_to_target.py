@@ -56,13 +56,15 @@ def done_iterations(run: Path) -> int:
 
 def call_startups(metrics: list[dict], batch: int) -> list[float]:
     """Each training call's seconds before its first chunk's compute: program build, compile,
-    first state. A call starts where `wall_s` drops; rows of one chunk share their `wall_s`."""
-    out, prev = [], None
-    for m in metrics:
-        if prev is None or m["wall_s"] < prev:
-            chunk = sum(1 for r in metrics if r["wall_s"] == m["wall_s"])
-            out.append(m["wall_s"] - chunk * batch / m["steps_per_s"])
-        prev = m["wall_s"]
+    first state. A call starts where `wall_s` drops; a chunk is a run of rows with one
+    `steps_per_s` (measured once per chunk)."""
+    out = []
+    for i, m in enumerate(metrics):
+        if i == 0 or m["wall_s"] < metrics[i - 1]["wall_s"]:
+            n = 1
+            while i + n < len(metrics) and metrics[i + n]["steps_per_s"] == m["steps_per_s"]:
+                n += 1
+            out.append(m["wall_s"] - n * batch / m["steps_per_s"])
     return out
 
 

@@ -20,9 +20,11 @@ def test_each_phase_starts_from_the_one_before_and_overrides_reach_all(tmp_path)
 
 def test_startup_is_each_calls_first_chunk_wall_less_its_compute():
     batch = 1000
-    # Call 1: two chunks of 2 iterations (1 s of compute each, after 30 s of compile);
-    # call 2 (a resume, wall_s restarts): one chunk of 1 iteration, 0.5 s, after 20 s.
-    rows = [dict(wall_s=31.0, steps_per_s=2000.0)] * 2 + [dict(wall_s=32.0, steps_per_s=2000.0)] * 2
+    # Call 1: two chunks of 2 iterations (1 s of compute each, after 30 s of compile; each row
+    # stamps its own wall_s); call 2 (a resume, wall_s restarts): one 1-iteration chunk of
+    # 0.5 s after 20 s.
+    rows = [dict(wall_s=31.0, steps_per_s=2000.0), dict(wall_s=31.001, steps_per_s=2000.0)]
+    rows += [dict(wall_s=32.0, steps_per_s=2100.0), dict(wall_s=32.001, steps_per_s=2100.0)]
     rows += [dict(wall_s=20.5, steps_per_s=2000.0)]
     assert call_startups(rows, batch) == [30.0, 20.0]
 

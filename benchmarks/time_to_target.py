@@ -25,13 +25,14 @@ import sys
 import time
 from pathlib import Path
 
+from benchmarks import paper_table
 from benchmarks.common import print_table, write_json
 from benchmarks.paper_table import PAPER, total_wall_s
 from jaxnav import checkpoint
 from jaxnav import config as config_lib
 from jaxnav.configlib import ConfigError
 
-DENSITIES = (100, 200, 300)
+DENSITIES = tuple(int(d) for d in paper_table.DENSITIES)
 TARGETS = tuple(PAPER["Ours (Full)"][3][str(d)] for d in DENSITIES)
 
 
@@ -106,11 +107,11 @@ def train_phases(phases: list[tuple[Path, config_lib.TrainConfig]], stop_after_s
 
 def evaluate(run: Path, episodes: int) -> tuple[dict, float]:
     """Summaries at each density of `run`'s policy, and the seconds the evaluation took."""
-    from jaxnav.evaluate import rollout_episodes, summarize
+    from jaxnav.evaluate import evaluate_table
 
     t0 = time.perf_counter()
     policy = checkpoint.load_policy(run)
-    table = {str(n): summarize(rollout_episodes(policy, policy.env_config, n, episodes, seed=0)) for n in DENSITIES}
+    table = evaluate_table(policy, policy.env_config, DENSITIES, episodes, seed=0)
     return table, time.perf_counter() - t0
 
 

@@ -85,9 +85,9 @@ def save(mgr: ocp.CheckpointManager, step: int, state: Any, cfg: config_lib.Trai
     """Save `state` as checkpoint `step`.
 
     orbax writes copies of the arrays, so the caller may donate `state` to the next training
-    chunk at once. With `wait=False` the files are written in the
-    background, overlapping the next chunk (orbax waits for a save before starting the next;
-    call `mgr.wait_until_finished()` before reading them). A step counts only once orbax has
+    chunk at once. With `wait=False` the files are written in the background, overlapping the
+    next chunk (orbax waits for a save before starting the next; call
+    `mgr.wait_until_finished()` before reading them). A step counts only once orbax has
     committed all of its files, so an interrupted write leaves the previous checkpoint latest.
     """
     # The learner and the params again on their own: a warm resume and load_policy read them

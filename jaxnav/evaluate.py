@@ -130,6 +130,13 @@ COLUMNS = (
 )
 
 
+def evaluate_table(
+    policy: Callable[[jax.Array], jax.Array], env_config: EnvConfig, obstacles, episodes: int, seed: int = 0
+) -> dict[str, dict]:
+    """The metrics table ({str(n): summarize(...)}) of `policy` at each density in `obstacles`."""
+    return {str(n): summarize(rollout_episodes(policy, env_config, n, episodes, seed)) for n in obstacles}
+
+
 def format_table(table: dict[str, dict]) -> str:
     head = ["obstacles", *COLUMNS]
     lines = ["  ".join(h.rjust(22) if i else h.rjust(9) for i, h in enumerate(head))]
@@ -169,11 +176,10 @@ def main(argv: list[str] | None = None) -> int:
         env_cfg = policy.env_config
         if args.max_speed is not None:
             env_cfg = dataclasses.replace(env_cfg, max_speed=args.max_speed)
-        table = {}
         for n in args.obstacles:
             if n < 0:
                 raise ConfigError(f"--obstacles {n}: must be at least 0")
-            table[str(n)] = summarize(rollout_episodes(policy, env_cfg, n, args.episodes, args.seed))
+        table = evaluate_table(policy, env_cfg, args.obstacles, args.episodes, args.seed)
         print(format_table(table))
         for n, row in table.items():
             print(

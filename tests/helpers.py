@@ -1,4 +1,8 @@
-"""Shared helpers: hand-built worlds and states for env tests."""
+"""Shared helpers: hand-built worlds and states for env tests; code run on 2 CPU devices."""
+
+import os
+import subprocess
+import sys
 
 import jax.numpy as jnp
 
@@ -29,3 +33,13 @@ def place(state, w, pos=None, quat=(1.0, 0.0, 0.0, 0.0), vel=(0.0, 0.0, 0.0)):
     )
     info = {**state.info, "forest": w, "prev_vel": jnp.asarray(vel, jnp.float32), "yaw_cmd": jnp.zeros(())}
     return state.replace(pipeline_state=d, info=info)
+
+
+def run_on_two_cpu_devices(code: str, *args: str) -> subprocess.CompletedProcess:
+    """`python -c code *args` in the repository root with 2 forced CPU devices (jax reads the
+    device count once, at start-up, so it takes a process of its own)."""
+    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2", "JAX_PLATFORMS": "cpu"}
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    return subprocess.run(
+        [sys.executable, "-c", code, *args], env=env, cwd=root, capture_output=True, text=True, timeout=900
+    )

@@ -1,12 +1,10 @@
-import os
-import subprocess
-import sys
 import textwrap
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from helpers import run_on_two_cpu_devices
 
 from jaxnav.agents.networks import NetworkConfig, count_params, make_network
 from jaxnav.agents.safe_ppo import PPOConfig, compute_gae, dual_update, ppo_loss
@@ -203,11 +201,7 @@ TWO_DEVICES = textwrap.dedent(
 
 @pytest.mark.slow  # two CPU "devices" compile the program twice: about 2 minutes
 def test_two_devices_give_the_same_update_as_one():
-    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2", "JAX_PLATFORMS": "cpu"}
-    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-    r = subprocess.run(
-        [sys.executable, "-c", TWO_DEVICES], env=env, cwd=root, capture_output=True, text=True, timeout=900
-    )
+    r = run_on_two_cpu_devices(TWO_DEVICES)
     assert r.returncode == 0, r.stdout + r.stderr[-3000:]
 
 

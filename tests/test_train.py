@@ -301,13 +301,7 @@ assert all(np.array_equal(x, y) for x, y in zip(jax.tree.leaves(a), jax.tree.lea
 
 @pytest.mark.slow  # three runs compiled for two CPU "devices": about 1.5 minutes
 def test_training_on_two_devices_runs_every_chunk_and_resumes_bit_for_bit(tmp_path):
-    import os
-    import subprocess
-    import sys
+    from helpers import run_on_two_cpu_devices
 
-    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2", "JAX_PLATFORMS": "cpu"}
-    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-    r = subprocess.run(
-        [sys.executable, "-c", TWO_DEVICE_RUN, str(tmp_path)], env=env, cwd=root, capture_output=True, text=True
-    )
+    r = run_on_two_cpu_devices(TWO_DEVICE_RUN, str(tmp_path))
     assert r.returncode == 0, r.stdout + r.stderr[-3000:]

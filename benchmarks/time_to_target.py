@@ -12,6 +12,12 @@ longer than one command's time limit runs as several calls of the same command
 fixed-seed episodes at each density and checked against the targets (default: the paper's
 0.969 / 0.953 / 0.945).
 
+A GPU machine may be gone before the next call, and with it RUN_DIR (a full checkpoint holds
+every env's state: tens of MB, too big to fetch). `--export FILE.tgz` writes, after each call's
+training, every trained phase as a learner export (about 2 MB each, with its metrics.jsonl) under
+its phase name; on a fresh machine `mkdir -p RUN_DIR && tar xzf FILE.tgz -C RUN_DIR` and the
+same command go on from there. Such a resume draws fresh envs (a warm resume, not bit-for-bit).
+
 Training wall-clock is the sum over every call of every phase (metrics.jsonl's `wall_s`, compiles
 included). A call's startup (building the program, compiling the chunk, drawing the first
 state) is its first chunk's `wall_s` less that chunk's compute time. The evaluation's time is
@@ -21,7 +27,10 @@ shown apart and not counted.
 from __future__ import annotations
 
 import argparse
+import shutil
 import sys
+import tarfile
+import tempfile
 import time
 from pathlib import Path
 
@@ -115,6 +124,21 @@ def evaluate(run: Path, episodes: int) -> tuple[dict, float]:
     return table, time.perf_counter() - t0
 
 
+def export_phases(phases: list[tuple[Path, config_lib.TrainConfig]], dst: str) -> list[str]:
+    """Write every trained phase as a learner export named for its phase into the tarball `dst`."""
+    names = []
+    with tempfile.TemporaryDirectory() as tmp, tarfile.open(dst, "w:gz") as tar:
+        for run, _ in phases:
+            if not done_iterations(run):
+                continue
+            note = "benchmarks.time_to_target --export"
+            out = checkpoint.export_policy(run, Path(tmp) / run.name, learner=True, note=note)
+            shutil.copy(run / checkpoint.METRICS_FILE, out)
+            tar.add(out, arcname=run.name)
+            names.append(run.name)
+    return names
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("configs", nargs="+", help="phase configs (YAML) and then key=value overrides for all of them")
@@ -124,6 +148,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--targets", type=float, nargs=3, default=TARGETS, metavar=("SR100", "SR200", "SR300"))
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.add_argument("--json", help="write the result here")
+    p.add_argument("--export", metavar="FILE.tgz", help="after training, write every phase's learner state here")
     args = p.parse_args(argv)
     configs = [c for c in args.configs if "=" not in c]
     overrides = [c for c in args.configs if "=" in c]
@@ -141,6 +166,8 @@ def main(argv: list[str] | None = None) -> int:
     except (ConfigError, FileNotFoundError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
+    if args.export:
+        print(f"exported {', '.join(export_phases(phases, args.export)) or 'nothing'} to {args.export}")
     rows = [dict(phase=run.name, **phase_summary(run, cfg)) for run, cfg in phases if done_iterations(run)]
     shown = [dict(r, startup_per_call_s=" + ".join(f"{s:.1f}" for s in r["startup_s"])) for r in rows]
     print_table(shown, ["phase", "iterations", "env_steps", "calls", "startup_per_call_s", "train_wall_s"])

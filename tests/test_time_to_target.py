@@ -1,6 +1,8 @@
 """benchmarks/time_to_target.py: phases chained by init_from, per-call startup, resumable calls."""
 
 import json
+import tarfile
+from pathlib import Path
 
 import pytest
 
@@ -51,3 +53,21 @@ def test_a_stopped_recipe_goes_on_where_it_stopped_and_is_evaluated(tmp_path, ca
     bad = [a if a != "total_env_steps=4096" else "total_env_steps=8192" for a in args]
     assert main(bad) == 2
     assert "was started with another config" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_a_recipe_goes_on_from_its_export_on_a_fresh_run_dir(tmp_path):
+    args = ["--quiet", "--episodes", "4", "--targets", "0", "0", "0"]
+    args += ["configs/smoke.yaml", "configs/smoke.yaml", "total_env_steps=4096", "chunk_iterations=1"]
+    tgz = tmp_path / "ttt.tgz"
+    first = ["--run-dir", str(tmp_path / "old"), "--stop-after-minutes", "0.001", "--export", str(tgz)]
+    assert main([*first, *args]) == 3
+    with tarfile.open(tgz) as tar:  # learner exports only: no env state
+        assert {Path(n).parts[0] for n in tar.getnames()} == {"0-smoke"}
+        tar.extractall(tmp_path / "new", filter="data")
+    assert main(["--run-dir", str(tmp_path / "new"), "--json", str(tmp_path / "b.json"), *args]) == 0
+    out = json.loads((tmp_path / "b.json").read_text())
+    p0, p1 = out["phases"]
+    # Phase 0's first call came along in its metrics: both calls count towards the wall-clock.
+    assert (p0["iterations"], p0["calls"], p1["iterations"], p1["calls"]) == (2, 2, 2, 1)
+    assert out["finished"] and out["all_met"]

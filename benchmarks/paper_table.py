@@ -94,21 +94,18 @@ def row_of(name: str, run: Path, eval_json: Path, card: str) -> dict:
         seed=cfg.seed,
         params=count_params(policy.params),
         env_steps=metrics[-1]["env_steps"],
-        train_wall_s=total_wall_s([m["wall_s"] for m in metrics]),
+        train_wall_s=total_wall_s(metrics),
         card=card,
         run=str(run),
         eval=ev,
     )
 
 
-def total_wall_s(wall: list[float]) -> float:
-    """Sum of the last `wall_s` of every training call (each warm resume starts again from 0)."""
-    total, prev = 0.0, 0.0
-    for w in wall:
-        if w < prev:
-            total += prev
-        prev = w
-    return total + prev
+def total_wall_s(rows: list[dict]) -> float:
+    """Sum over the training calls in metrics rows of each call's last `wall_s` (every call,
+    a warm resume included, starts its clock at 0)."""
+    ends = [i - 1 for i in checkpoint.call_starts(rows)[1:]] + [len(rows) - 1]
+    return sum(rows[i]["wall_s"] for i in ends) if rows else 0.0
 
 
 def merge_density_rows(rows: list[dict]) -> dict:

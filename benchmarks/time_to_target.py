@@ -66,15 +66,14 @@ def done_iterations(run: Path) -> int:
 
 def call_startups(metrics: list[dict], batch: int) -> list[float]:
     """Each training call's seconds before its first chunk's compute: program build, compile,
-    first state. A call starts where `wall_s` drops; a chunk is a run of rows with one
-    `steps_per_s` (measured once per chunk)."""
+    first state. A chunk is a run of rows with one `steps_per_s` (measured once per chunk)."""
     out = []
-    for i, m in enumerate(metrics):
-        if i == 0 or m["wall_s"] < metrics[i - 1]["wall_s"]:
-            n = 1
-            while i + n < len(metrics) and metrics[i + n]["steps_per_s"] == m["steps_per_s"]:
-                n += 1
-            out.append(m["wall_s"] - n * batch / m["steps_per_s"])
+    for i in checkpoint.call_starts(metrics):
+        m = metrics[i]
+        n = 1
+        while i + n < len(metrics) and metrics[i + n]["steps_per_s"] == m["steps_per_s"]:
+            n += 1
+        out.append(m["wall_s"] - n * batch / m["steps_per_s"])
     return out
 
 
@@ -85,7 +84,7 @@ def phase_summary(run: Path, cfg: config_lib.TrainConfig) -> dict:
         run=str(run),
         env_steps=metrics[-1]["env_steps"] if metrics else 0,
         iterations=metrics[-1]["iteration"] if metrics else 0,
-        train_wall_s=total_wall_s([m["wall_s"] for m in metrics]),
+        train_wall_s=total_wall_s(metrics),
         calls=len(startups),
         startup_s=startups,
     )

@@ -72,6 +72,26 @@ def read_metrics(run_dir: str | Path) -> list[dict]:
     return [json.loads(x) for x in (Path(run_dir) / METRICS_FILE).read_text().splitlines() if x]
 
 
+def call_starts(rows: list[dict]) -> list[int]:
+    """Index of the first row of each training call in metrics rows (of one run, or of a run
+    after its base, see `benchmarks.paper_table.chained_metrics`).
+
+    jaxnav.train stamps every row with its call's start time (`call_started`, seconds since the
+    epoch); rows written before that field existed fall back to `wall_s`, which restarts with
+    each call but need not drop (a short call followed by a slow first chunk)."""
+    out = []
+    for i, r in enumerate(rows):
+        prev = rows[i - 1] if i else None
+        if prev is None:
+            out.append(i)
+        elif "call_started" in r and "call_started" in prev:
+            if r["call_started"] != prev["call_started"]:
+                out.append(i)
+        elif r.get("wall_s", 0.0) < prev.get("wall_s", 0.0):
+            out.append(i)
+    return out
+
+
 def manager(run_dir: Path, keep: int = 3, keep_steps: tuple[int, ...] = ()) -> ocp.CheckpointManager:
     """Checkpoints of a run: the latest `keep`, plus `keep_steps` (curriculum stage ends) forever."""
     from orbax.checkpoint import checkpoint_managers as cm

@@ -159,10 +159,10 @@ def top_down(episodes: list[dict], path: str, title: str = "") -> None:
 
 def curve_marks(rows: Sequence[dict]) -> tuple[list[int], list[int]]:
     """Env steps of the stage switches and of the resumed training calls in `metrics.jsonl` rows
-    (the last row before each: a new stage, or a `wall_s` that restarts)."""
+    (the last row before each: a new stage, or a new call, see `checkpoint.call_starts`)."""
     pairs = list(zip(rows, rows[1:], strict=False))
     switches = [a["env_steps"] for a, b in pairs if b.get("stage", 0) != a.get("stage", 0)]
-    resumes = [a["env_steps"] for a, b in pairs if b.get("wall_s", 0.0) < a.get("wall_s", 0.0)]
+    resumes = [rows[i - 1]["env_steps"] for i in checkpoint.call_starts(list(rows))[1:]]
     return switches, resumes
 
 
@@ -171,7 +171,7 @@ def learning_curves(
 ) -> Path:
     """Return, success, cost and lambda against env steps, stage switches marked (dashed).
 
-    A resumed training call (`wall_s` restarts) is marked dotted: after a warm resume the
+    A resumed training call is marked dotted: after a warm resume the
     envs are drawn afresh, so the first iterations' episode metrics dip.
 
     Several run directories are overlaid (legend: `labels`, default the folder names); `path`

@@ -159,6 +159,7 @@ def train(
         return switch_stage(state, {ACTOR_OUTPUT_LAYER: head}, densities[stage], stage)
 
     t0 = time.perf_counter()
+    started = time.time()  # names this call in metrics.jsonl (checkpoint.call_starts)
     step = mgr.latest_step()
     if resume and step is None:
         raise FileNotFoundError(f"--resume: no checkpoint in {str(run_dir)!r}")
@@ -229,6 +230,7 @@ def train(
                 r["env_steps"] = (it + i + 1) * batch
                 r["steps_per_s"] = n * batch / dt
                 r["wall_s"] = time.perf_counter() - t0
+                r["call_started"] = started
                 r["stage"] = stage
                 r["chunk_compiles"] = len(compiled)
             bad = [r["iteration"] for r in rows if not all(math.isfinite(v) for v in r.values())]

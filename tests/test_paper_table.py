@@ -4,8 +4,14 @@ from benchmarks.paper_table import combine, markdown, merge_density_rows, pool_s
 
 
 def test_wall_clock_sums_the_calls_of_a_warm_resumed_run():
-    assert total_wall_s([10.0, 20.0, 30.0]) == 30.0  # one call
-    assert total_wall_s([10.0, 40.0, 5.0, 25.0, 8.0, 9.0]) == 40.0 + 25.0 + 9.0  # three calls
+    rows = lambda walls: [dict(wall_s=w) for w in walls]  # noqa: E731 (rows from before call_started)
+    assert total_wall_s(rows([10.0, 20.0, 30.0])) == 30.0  # one call
+    assert total_wall_s(rows([10.0, 40.0, 5.0, 25.0, 8.0, 9.0])) == 40.0 + 25.0 + 9.0  # three calls
+    # A short call, then one whose first chunk ends later than the first call's last: `wall_s`
+    # does not drop, but the stamp tells the calls apart.
+    stamped = [dict(wall_s=5.0, call_started=100.0), dict(wall_s=6.0, call_started=900.0)]
+    stamped.append(dict(wall_s=7.0, call_started=900.0))
+    assert total_wall_s(stamped) == 5.0 + 7.0
 
 
 def fake_row(density: str, steps: int, wall: float, sr: float) -> dict:
@@ -108,7 +114,7 @@ def test_a_fine_tuned_run_counts_the_steps_and_wall_clock_of_its_base(tmp_path):
     assert [r["env_steps"] for r in rows] == [100, 200, 300, 400, 450, 500]
     assert [r["iteration"] for r in rows] == [1, 2, 3, 4, 5, 6]
     assert [r["stage"] for r in rows] == [0, 1, 1, 2, 3, 3]  # the fine-tune is a stage of its own
-    assert total_wall_s([r["wall_s"] for r in rows]) == 40.0 + 10.0
+    assert total_wall_s(rows) == 40.0 + 10.0
     # A base without metrics cannot be counted: say so instead of under-reporting.
     (base / "metrics.jsonl").unlink()
     import pytest

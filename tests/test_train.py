@@ -11,6 +11,8 @@ from jaxnav.configlib import ConfigError
 from jaxnav.evaluate import rollout_episodes
 from jaxnav.train import main, train
 
+CLOCKS = ("steps_per_s", "wall_s", "call_started")  # differ between equal runs
+
 TINY = [
     "ppo.num_envs=8",
     "ppo.unroll_length=8",
@@ -61,10 +63,9 @@ def test_resume_continues_bit_for_bit(tmp_path, tiny_cfg, one_chunk_run):
     assert leaves_equal(pa.params, pb.params)
     ma, mb = read_metrics(tmp_path / "a"), read_metrics(tmp_path / "b")
     assert [r["iteration"] for r in mb] == [1, 2, 3, 4, 5, 6]
+    assert checkpoint.call_starts(ma) == [0] and checkpoint.call_starts(mb) == [0, 2]  # the resume is a call
     for ra, rb in zip(ma, mb, strict=True):
-        assert {k: v for k, v in ra.items() if k not in ("steps_per_s", "wall_s")} == {
-            k: v for k, v in rb.items() if k not in ("steps_per_s", "wall_s")
-        }
+        assert {k: v for k, v in ra.items() if k not in CLOCKS} == {k: v for k, v in rb.items() if k not in CLOCKS}
     # The whole train state round-trips, not just the params.
     mgr = checkpoint.manager(tmp_path / "a")
     from jaxnav.train import build_program

@@ -77,8 +77,10 @@ def call_starts(rows: list[dict]) -> list[int]:
     after its base, see `benchmarks.paper_table.chained_metrics`).
 
     jaxnav.train stamps every row with its call's start time (`call_started`, seconds since the
-    epoch); rows written before that field existed fall back to `wall_s`, which restarts with
-    each call but need not drop (a short call followed by a slow first chunk)."""
+    epoch). Rows written before that field existed fall back to the clock: `wall_s` restarts
+    with each call, so a drop starts one; so does a chunk (a run of rows with one `steps_per_s`)
+    that ends sooner after the row before it than its own compute takes (a short call followed
+    by a slower first chunk, where `wall_s` need not drop)."""
     out = []
     for i, r in enumerate(rows):
         prev = rows[i - 1] if i else None
@@ -87,9 +89,21 @@ def call_starts(rows: list[dict]) -> list[int]:
         elif "call_started" in r and "call_started" in prev:
             if r["call_started"] != prev["call_started"]:
                 out.append(i)
-        elif r.get("wall_s", 0.0) < prev.get("wall_s", 0.0):
+        elif r.get("wall_s", 0.0) < prev.get("wall_s", 0.0) or _chunk_outruns_clock(rows, i):
             out.append(i)
     return out
+
+
+def _chunk_outruns_clock(rows: list[dict], i: int) -> bool:
+    """Whether a chunk starts at row i whose compute is longer than the wall-clock since row i - 1."""
+    prev, sps = rows[i - 1], rows[i].get("steps_per_s")
+    if not sps or sps == prev.get("steps_per_s") or "env_steps" not in prev:
+        return False
+    end = i
+    while end + 1 < len(rows) and rows[end + 1].get("steps_per_s") == sps:
+        end += 1
+    compute = (rows[end]["env_steps"] - prev["env_steps"]) / sps
+    return rows[end]["wall_s"] - prev["wall_s"] < 0.9 * compute  # 10% slack for clock jitter
 
 
 def manager(run_dir: Path, keep: int = 3, keep_steps: tuple[int, ...] = ()) -> ocp.CheckpointManager:

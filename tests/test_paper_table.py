@@ -12,6 +12,10 @@ def test_wall_clock_sums_the_calls_of_a_warm_resumed_run():
     stamped = [dict(wall_s=5.0, call_started=100.0), dict(wall_s=6.0, call_started=900.0)]
     stamped.append(dict(wall_s=7.0, call_started=900.0))
     assert total_wall_s(stamped) == 5.0 + 7.0
+    # Unstamped: a chunk of 10 s compute ends 0.5 s after the row before it, so it began a call.
+    row = lambda wall, steps, sps: dict(wall_s=wall, env_steps=steps, steps_per_s=sps)  # noqa: E731
+    merged = [row(23.6, 1000, 50.0), row(24.1, 2000, 100.0), row(34.2, 3000, 99.0)]
+    assert total_wall_s(merged) == 23.6 + 34.2
 
 
 def fake_row(density: str, steps: int, wall: float, sr: float) -> dict:

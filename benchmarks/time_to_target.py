@@ -36,13 +36,12 @@ from pathlib import Path
 
 from benchmarks import paper_table
 from benchmarks.common import print_table, write_json
-from benchmarks.paper_table import PAPER, total_wall_s
 from jaxnav import checkpoint
 from jaxnav import config as config_lib
 from jaxnav.configlib import ConfigError
 
 DENSITIES = tuple(int(d) for d in paper_table.DENSITIES)
-TARGETS = tuple(PAPER["Ours (Full)"][3][str(d)] for d in DENSITIES)
+TARGETS = tuple(paper_table.PAPER["Ours (Full)"][3][str(d)] for d in DENSITIES)
 
 
 def phase_configs(configs: list[str], run_dir: Path, overrides: list[str]) -> list[tuple[Path, config_lib.TrainConfig]]:
@@ -66,14 +65,11 @@ def done_iterations(run: Path) -> int:
 
 def call_startups(metrics: list[dict], batch: int) -> list[float]:
     """Each training call's seconds before its first chunk's compute: program build, compile,
-    first state. A chunk is a run of rows with one `steps_per_s` (measured once per chunk)."""
+    first state (see `checkpoint.chunk_end` for what a chunk is)."""
     out = []
     for i in checkpoint.call_starts(metrics):
-        m = metrics[i]
-        n = 1
-        while i + n < len(metrics) and metrics[i + n]["steps_per_s"] == m["steps_per_s"]:
-            n += 1
-        out.append(m["wall_s"] - n * batch / m["steps_per_s"])
+        n = checkpoint.chunk_end(metrics, i) - i + 1
+        out.append(metrics[i]["wall_s"] - n * batch / metrics[i]["steps_per_s"])
     return out
 
 
@@ -84,7 +80,7 @@ def phase_summary(run: Path, cfg: config_lib.TrainConfig) -> dict:
         run=str(run),
         env_steps=metrics[-1]["env_steps"] if metrics else 0,
         iterations=metrics[-1]["iteration"] if metrics else 0,
-        train_wall_s=total_wall_s(metrics),
+        train_wall_s=paper_table.total_wall_s(metrics),
         calls=len(startups),
         startup_s=startups,
     )

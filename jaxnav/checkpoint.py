@@ -78,20 +78,26 @@ def call_starts(rows: list[dict]) -> list[int]:
 
     jaxnav.train stamps every row with its call's start time (`call_started`, seconds since the
     epoch). Rows written before that field existed fall back to the clock: `wall_s` restarts
-    with each call, so a drop starts one; so does a chunk (a run of rows with one `steps_per_s`)
-    that ends sooner after the row before it than its own compute takes (a short call followed
-    by a slower first chunk, where `wall_s` need not drop)."""
-    out = []
-    for i, r in enumerate(rows):
-        prev = rows[i - 1] if i else None
-        if prev is None:
-            out.append(i)
-        elif "call_started" in r and "call_started" in prev:
-            if r["call_started"] != prev["call_started"]:
-                out.append(i)
-        elif r.get("wall_s", 0.0) < prev.get("wall_s", 0.0) or _chunk_outruns_clock(rows, i):
-            out.append(i)
-    return out
+    with each call, so a drop starts one; so does a chunk that ends sooner after the row before
+    it than its own compute takes (a short call followed by a slower first chunk, where
+    `wall_s` need not drop)."""
+    return [i for i in range(len(rows)) if i == 0 or _starts_call(rows, i)]
+
+
+def _starts_call(rows: list[dict], i: int) -> bool:
+    r, prev = rows[i], rows[i - 1]
+    if "call_started" in r and "call_started" in prev:
+        return r["call_started"] != prev["call_started"]
+    return r.get("wall_s", 0.0) < prev.get("wall_s", 0.0) or _chunk_outruns_clock(rows, i)
+
+
+def chunk_end(rows: list[dict], i: int) -> int:
+    """Index of the last row of the chunk holding row i: a chunk is a run of rows with one
+    `steps_per_s` (jaxnav.train measures it once per chunk)."""
+    end = i
+    while end + 1 < len(rows) and rows[end + 1].get("steps_per_s") == rows[i].get("steps_per_s"):
+        end += 1
+    return end
 
 
 def _chunk_outruns_clock(rows: list[dict], i: int) -> bool:
@@ -99,9 +105,7 @@ def _chunk_outruns_clock(rows: list[dict], i: int) -> bool:
     prev, sps = rows[i - 1], rows[i].get("steps_per_s")
     if not sps or sps == prev.get("steps_per_s") or "env_steps" not in prev:
         return False
-    end = i
-    while end + 1 < len(rows) and rows[end + 1].get("steps_per_s") == sps:
-        end += 1
+    end = chunk_end(rows, i)
     compute = (rows[end]["env_steps"] - prev["env_steps"]) / sps
     return rows[end]["wall_s"] - prev["wall_s"] < 0.9 * compute  # 10% slack for clock jitter
 

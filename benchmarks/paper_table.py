@@ -104,8 +104,7 @@ def row_of(name: str, run: Path, eval_json: Path, card: str) -> dict:
 def total_wall_s(rows: list[dict]) -> float:
     """Sum over the training calls in metrics rows of each call's last `wall_s` (every call,
     a warm resume included, starts its clock at 0)."""
-    ends = [i - 1 for i in checkpoint.call_starts(rows)[1:]] + [len(rows) - 1]
-    return sum(rows[i]["wall_s"] for i in ends) if rows else 0.0
+    return sum(rows[i]["wall_s"] for i in checkpoint.call_ends(rows))
 
 
 def merge_density_rows(rows: list[dict]) -> dict:

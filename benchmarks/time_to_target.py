@@ -121,12 +121,11 @@ def evaluate(run: Path, episodes: int) -> tuple[dict, float]:
 
 def export_phases(phases: list[tuple[Path, config_lib.TrainConfig]], dst: str) -> list[str]:
     """Write every trained phase as a learner export named for its phase into the tarball `dst`."""
-    names = []
+    names, note = [], "benchmarks.time_to_target --export"
     with tempfile.TemporaryDirectory() as tmp, tarfile.open(dst, "w:gz") as tar:
         for run, _ in phases:
             if not done_iterations(run):
                 continue
-            note = "benchmarks.time_to_target --export"
             out = checkpoint.export_policy(run, Path(tmp) / run.name, learner=True, note=note)
             shutil.copy(run / checkpoint.METRICS_FILE, out)
             tar.add(out, arcname=run.name)

@@ -84,6 +84,11 @@ def call_starts(rows: list[dict]) -> list[int]:
     return [i for i in range(len(rows)) if i == 0 or _starts_call(rows, i)]
 
 
+def call_ends(rows: list[dict]) -> list[int]:
+    """Index of the last row of each training call in metrics rows (see `call_starts`)."""
+    return [i - 1 for i in call_starts(rows)[1:]] + ([len(rows) - 1] if rows else [])
+
+
 def _starts_call(rows: list[dict], i: int) -> bool:
     r, prev = rows[i], rows[i - 1]
     if "call_started" in r and "call_started" in prev:

@@ -162,7 +162,7 @@ def curve_marks(rows: Sequence[dict]) -> tuple[list[int], list[int]]:
     (the last row before each: a new stage, or a new call, see `checkpoint.call_starts`)."""
     pairs = list(zip(rows, rows[1:], strict=False))
     switches = [a["env_steps"] for a, b in pairs if b.get("stage", 0) != a.get("stage", 0)]
-    resumes = [rows[i - 1]["env_steps"] for i in checkpoint.call_starts(list(rows))[1:]]
+    resumes = [rows[i]["env_steps"] for i in checkpoint.call_ends(list(rows))[:-1]]
     return switches, resumes
 
 

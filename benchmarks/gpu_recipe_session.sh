@@ -1,0 +1,37 @@
+#!/usr/bin/env bash
+# One GPU command (<= 10 min) of the shipped recipe for one seed (the curriculum, then the
+# fine-tune at 300) through benchmarks.time_to_target. Run the same command again until it
+# prints the evaluation; each call writes $OUT/ttt_s$SEED.tgz (every trained phase's learner
+# export, about 2 MB each) and $OUT/ttt_s$SEED.json.
+#   SEED     training seed (default 2)
+#   CARRY    the tarball an earlier call wrote, carried back in a folder git ignores (e.g.
+#            gpu_carry/ with `/gpu_carry/` in .git/info/exclude): unpacked into the run dir
+#            when this machine is a fresh one, so the recipe goes on (a warm resume)
+#   BUDGET   seconds this whole command may take (default 575; the device allows 600)
+#   CONFIGS  phase configs (default: configs/paper.yaml configs/finetune_300.yaml)
+#   EXTRA    further key=value overrides for every phase
+#   EPISODES evaluation episodes per density (default 1024)
+# Training stops early enough to leave 75 s for the last chunk, its checkpoint and the export;
+# the GPU evaluation that follows the last phase may be cut by BUDGET: then evaluate the
+# exported policy elsewhere (python -m jaxnav.evaluate --checkpoint DIR --json FILE).
+set -o pipefail
+OUT=${OUT:-/tmp/jaxnav_out}
+mkdir -p "$OUT"
+SEED=${SEED:-2}
+BUDGET=${BUDGET:-575}
+CONFIGS=${CONFIGS:-configs/paper.yaml configs/finetune_300.yaml}
+RUN=${RUN:-/tmp/ttt_s$SEED}
+export JAX_COMPILATION_CACHE_DIR=${JAX_COMPILATION_CACHE_DIR:-/tmp/jaxnav_jit_cache}
+nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv 2>/dev/null
+git log --oneline -1
+if [ ! -d "$RUN" ] && [ -n "$CARRY" ]; then
+  echo "fresh machine: going on from $CARRY"
+  mkdir -p "$RUN" && tar xzf "$CARRY" -C "$RUN" || exit
+fi
+LEFT=$((BUDGET - SECONDS))
+MIN=$(python3 -c "print(round(max($LEFT - 75, 1) / 60, 2))")
+echo "$LEFT s left: training stops after $MIN min"
+# shellcheck disable=SC2086  # CONFIGS and EXTRA are word lists
+timeout "$LEFT" python -m benchmarks.time_to_target --quiet --run-dir "$RUN" \
+  --stop-after-minutes "$MIN" --episodes "${EPISODES:-1024}" --export "$OUT/ttt_s$SEED.tgz" --json "$OUT/ttt_s$SEED.json" \
+  $CONFIGS seed="$SEED" $EXTRA

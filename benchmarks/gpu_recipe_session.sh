@@ -11,7 +11,7 @@
 #   CONFIGS  phase configs (default: configs/paper.yaml configs/finetune_300.yaml)
 #   EXTRA    further key=value overrides for every phase
 #   EPISODES evaluation episodes per density (default 1024)
-# Training stops early enough to leave 75 s for the last chunk, its checkpoint and the export;
+# Training stops early enough to leave MARGIN s (75) for the last chunk, its checkpoint and the export;
 # the GPU evaluation that follows the last phase may be cut by BUDGET: then evaluate the
 # exported policy elsewhere (python -m jaxnav.evaluate --checkpoint DIR --json FILE).
 set -o pipefail
@@ -28,8 +28,10 @@ if [ ! -d "$RUN" ] && [ -n "$CARRY" ]; then
   echo "fresh machine: going on from $CARRY"
   mkdir -p "$RUN" && tar xzf "$CARRY" -C "$RUN" || exit
 fi
+MARGIN=75
 LEFT=$((BUDGET - SECONDS))
-MIN=$(python3 -c "print(round(max($LEFT - 75, 1) / 60, 2))")
+[ "$LEFT" -gt "$MARGIN" ] || { echo "BUDGET=$BUDGET: only $LEFT s left, need more than $MARGIN" >&2; exit 2; }
+MIN=$(python3 -c "print(round(($LEFT - $MARGIN) / 60, 2))")
 echo "$LEFT s left: training stops after $MIN min"
 # shellcheck disable=SC2086  # CONFIGS and EXTRA are word lists
 timeout "$LEFT" python -m benchmarks.time_to_target --quiet --run-dir "$RUN" \

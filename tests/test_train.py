@@ -267,9 +267,10 @@ def test_cli_without_gpu_points_to_smoke(capsys):
 
 @pytest.mark.parametrize("dtype", ["float32", pytest.param("bfloat16", marks=pytest.mark.slow)])
 def test_smoke_training_improves_return_on_fixed_seeds(tmp_path, dtype, optimized_xla):
-    # 4 chunks, not 16: the same iterations with fewer checkpoint writes (CI time).
+    # The smoke run's first half (2 chunks of 40 of its 160 iterations, on its own learning-rate
+    # schedule): it already reaches the goal from there (about 0.9 success), in half the CI time.
     cfg = C.load("configs/smoke.yaml", [f"network.compute_dtype={dtype}", "chunk_iterations=40"])
-    train(cfg, tmp_path / "smoke", quiet=True)
+    train(cfg, tmp_path / "smoke", quiet=True, max_chunks=2)
     trained = checkpoint.load_policy(tmp_path / "smoke")
     from jaxnav.agents.networks import make_network
 

@@ -247,8 +247,9 @@ def train(
             state = new_state
             it += n
             logger.write(rows)
-            # Written while the next chunk runs (on an H100 the synchronous save took about 0.7 s
-            # per 12.7 s chunk); the loop's `finally` waits for the last one.
+            # Written while the next chunk runs: on a CPU the loop blocks a third as long as for a
+            # synchronous save (on an H100 both block about 0.6 s per 12.7 s chunk). The loop's
+            # `finally` waits for the last one.
             checkpoint.save(mgr, it, state, cfg, wait=False)
             last = rows[-1]
             bar.update(n * batch)

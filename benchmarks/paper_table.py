@@ -27,6 +27,7 @@ import jax
 
 from jaxnav import checkpoint
 from jaxnav.agents.networks import NetworkConfig, count_params, make_network
+from jaxnav.checkpoint import chained_metrics, lineage
 from jaxnav.evaluate import wilson
 
 # Table I of the paper (success rate; 128 evaluation episodes, judging by the 1/128 steps).
@@ -37,41 +38,6 @@ PAPER = {
     "Ours (Full)": (True, True, True, {"100": 0.96875, "200": 0.95313, "300": 0.94531}),
 }
 DENSITIES = ("100", "200", "300")
-
-
-def lineage(run: Path) -> list[Path]:
-    """`run` and the runs it was fine-tuned from (its `init_from` chain), oldest first."""
-    chain = [Path(run)]
-    while init := checkpoint.read_config(chain[0]).init_from:
-        base = Path(init)
-        if not (base / checkpoint.METRICS_FILE).is_file():
-            raise FileNotFoundError(f"{chain[0]} was fine-tuned from {init!r}, which has no metrics.jsonl to count")
-        if base in chain:
-            raise ValueError(f"init_from loop at {init!r}")
-        chain.insert(0, base)
-    return chain
-
-
-def chained_metrics(run: Path, chain: list[Path] | None = None) -> list[dict]:
-    """metrics.jsonl rows of `run` after those of the runs it was fine-tuned from (`chain`, its
-    `lineage`): iterations and env steps continue where the base ended, and each fine-tune is
-    one more stage (so learning curves mark it); `wall_s` restarts, as after a warm resume."""
-    out: list[dict] = []
-    for r in chain or lineage(run):
-        rows = checkpoint.read_metrics(r)
-        if out:
-            last = out[-1]
-            rows = [
-                dict(
-                    m,
-                    iteration=m["iteration"] + last["iteration"],
-                    env_steps=m["env_steps"] + last["env_steps"],
-                    stage=m.get("stage", 0) + last.get("stage", 0) + 1,
-                )
-                for m in rows
-            ]
-        out += rows
-    return out
 
 
 def row_of(name: str, run: Path, eval_json: Path, card: str) -> dict:

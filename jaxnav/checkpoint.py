@@ -72,9 +72,44 @@ def read_metrics(run_dir: str | Path) -> list[dict]:
     return [json.loads(x) for x in (Path(run_dir) / METRICS_FILE).read_text().splitlines() if x]
 
 
+def lineage(run: str | Path) -> list[Path]:
+    """`run` and the runs it was fine-tuned from (its `init_from` chain), oldest first."""
+    chain = [Path(run)]
+    while init := read_config(chain[0]).init_from:
+        base = Path(init)
+        if not (base / METRICS_FILE).is_file():
+            raise FileNotFoundError(f"{chain[0]} was fine-tuned from {init!r}, which has no metrics.jsonl to count")
+        if base in chain:
+            raise ValueError(f"init_from loop at {init!r}")
+        chain.insert(0, base)
+    return chain
+
+
+def chained_metrics(run: str | Path, chain: list[Path] | None = None) -> list[dict]:
+    """metrics.jsonl rows of `run` after those of the runs it was fine-tuned from (`chain`, its
+    `lineage`): iterations and env steps continue where the base ended, and each fine-tune is
+    one more stage (so learning curves mark it); `wall_s` restarts, as after a warm resume."""
+    out: list[dict] = []
+    for r in chain or lineage(run):
+        rows = read_metrics(r)
+        if out:
+            last = out[-1]
+            rows = [
+                dict(
+                    m,
+                    iteration=m["iteration"] + last["iteration"],
+                    env_steps=m["env_steps"] + last["env_steps"],
+                    stage=m.get("stage", 0) + last.get("stage", 0) + 1,
+                )
+                for m in rows
+            ]
+        out += rows
+    return out
+
+
 def call_starts(rows: list[dict]) -> list[int]:
     """Index of the first row of each training call in metrics rows (of one run, or of a run
-    after its base, see `benchmarks.paper_table.chained_metrics`).
+    after its base, see `chained_metrics`).
 
     jaxnav.train stamps every row with its call's start time (`call_started`, seconds since the
     epoch). Rows written before that field existed fall back to the clock: `wall_s` restarts

@@ -167,7 +167,10 @@ def curve_marks(rows: Sequence[dict]) -> tuple[list[int], list[int]]:
 
 
 def learning_curves(
-    run_dir: str | Path | Sequence[str | Path], path: str | Path | None = None, labels: Sequence[str] | None = None
+    run_dir: str | Path | Sequence[str | Path],
+    path: str | Path | None = None,
+    labels: Sequence[str] | None = None,
+    with_base: bool = False,
 ) -> Path:
     """Return, success, cost and lambda against env steps, stage switches marked (dashed).
 
@@ -176,6 +179,8 @@ def learning_curves(
 
     Several run directories are overlaid (legend: `labels`, default the folder names); `path`
     defaults to `<run_dir>/learning_curves.png` for one run and is required for several.
+    `with_base` draws a fine-tuned run after the runs it started from (its `init_from` chain,
+    `checkpoint.chained_metrics`), the fine-tune marked as one more stage.
     """
     import matplotlib
 
@@ -188,7 +193,7 @@ def learning_curves(
     labels = list(labels) if labels is not None else [r.name for r in runs]
     fig, axes = plt.subplots(2, 2, figsize=(10, 6), sharex=True)
     for run, label in zip(runs, labels, strict=True):
-        rows = checkpoint.read_metrics(run)
+        rows = checkpoint.chained_metrics(run) if with_base else checkpoint.read_metrics(run)
         steps = np.array([r["env_steps"] for r in rows])
         switches, resumes = curve_marks(rows)
         for ax, key in zip(axes.flat, ("episode_return", "success_rate", "mean_step_cost", "lagrange"), strict=True):

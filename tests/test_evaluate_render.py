@@ -168,3 +168,25 @@ def test_learning_curves_overlay_several_runs(tmp_path):
     assert both.stat().st_size > one.stat().st_size  # a second curve and a legend drawn
     with pytest.raises(ValueError, match="needs a path"):
         render.learning_curves([tmp_path / "a", tmp_path / "b"])
+
+
+def test_learning_curves_draw_a_fine_tune_after_its_base(tmp_path):
+    from jaxnav import checkpoint
+
+    def run(name, n, overrides):
+        d = tmp_path / name
+        checkpoint.write_config(d, C.load("configs/smoke.yaml", overrides))
+        rows = [
+            dict(iteration=i, env_steps=100 * i, episode_return=i, success_rate=0.1, mean_step_cost=0.01, lagrange=0.1)
+            for i in range(1, n + 1)
+        ]
+        (d / "metrics.jsonl").write_text("\n".join(json.dumps(r) for r in rows))
+        return d
+
+    base = run("base", 10, [])
+    tuned = run("tuned", 5, [f"init_from={base}"])
+    alone = render.learning_curves(tuned, tmp_path / "alone.png")
+    chained = render.learning_curves(tuned, tmp_path / "chained.png", with_base=True)
+    assert alone.stat().st_size > 10_000 and chained.read_bytes() != alone.read_bytes()
+    # The fine-tune starts after the base's last row, as a stage of its own.
+    assert render.curve_marks(checkpoint.chained_metrics(tuned))[0] == [1000]

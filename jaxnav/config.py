@@ -28,6 +28,10 @@ class TrainConfig:
     seed: int = param(0, lo=0)
     chunk_iterations: int = param(20, lo=1, doc="iterations per compiled chunk between logs/checkpoints")
     keep_checkpoints: int = param(3, lo=1)
+    # A save blocks the loop about 0.6 s on an H100 (benchmarks/RESULTS.md), 5% of a 13 s chunk.
+    # The last chunk of a call and of every stage always saves; a crash loses at most this many
+    # chunks minus one.
+    checkpoint_every: int = param(1, lo=1, doc="chunks between checkpoints")
     # Fine-tuning: start from the params of this run dir, export or checkpoint folder (same
     # network and observation), with a fresh optimiser, this run's schedule and lambda_init.
     init_from: str = param("", doc="params to start from (path); empty: random init")

@@ -11,7 +11,8 @@
 The scanned iteration runs in chunks of `chunk_iterations`; between chunks the CLI shows
 progress, appends every iteration's metrics to DIR/metrics.jsonl and TensorBoard (and plots
 them into DIR/learning_curves.png when it stops), and saves an
-orbax checkpoint of the whole train state. A non-finite loss stops the run and keeps the last
+orbax checkpoint of the whole train state (every `checkpoint_every` chunks, and always at the
+end of a stage and of the call). A non-finite loss stops the run and keeps the last
 good checkpoint.
 """
 
@@ -201,13 +202,15 @@ def train(
     bar = tqdm(total=total * batch, initial=it * batch, unit="step", unit_scale=True, disable=quiet, file=sys.stdout)
     last: dict = {}
     compiled: dict[int, object] = {}  # chunk length -> executable (the last chunk may be shorter)
-    chunks = 0
+    chunks = unsaved = 0
     try:
         while it < total:
             # The time limit lets at least one chunk run, so a stopped run always has a checkpoint.
             if (max_chunks is not None and chunks >= max_chunks) or (
                 stop_after_s is not None and chunks and time.perf_counter() - t0 > stop_after_s
             ):
+                if unsaved:
+                    checkpoint.save(mgr, it, state, cfg, wait=False)
                 bar.write(f"stopping early after iteration {it}: resume with --resume --run-dir {run_dir}")
                 break
             chunks += 1
@@ -247,10 +250,13 @@ def train(
             state = new_state
             it += n
             logger.write(rows)
+            unsaved += 1
             # Written while the next chunk runs: on a CPU the loop blocks a third as long as for a
             # synchronous save (on an H100 both block about 0.6 s per 12.7 s chunk). The loop's
             # `finally` waits for the last one.
-            checkpoint.save(mgr, it, state, cfg, wait=False)
+            if unsaved >= cfg.checkpoint_every or it in ends:
+                checkpoint.save(mgr, it, state, cfg, wait=False)
+                unsaved = 0
             last = rows[-1]
             bar.update(n * batch)
             bar.set_postfix(

@@ -76,6 +76,16 @@ def test_resume_continues_bit_for_bit(tmp_path, tiny_cfg, one_chunk_run):
     assert state.env_state.obs.shape == (8, 157)
 
 
+def test_checkpoint_every_skips_saves_but_never_the_last_chunk_of_a_call(tmp_path, tiny_cfg):
+    cfg = C.load("configs/smoke.yaml", [*TINY, "checkpoint_every=2"])
+    run = tmp_path / "r"
+    train(cfg, run, quiet=True, max_chunks=1)  # not due after one chunk, but the call stops there
+    assert checkpoint.manager(run).all_steps() == [2]
+    train(cfg, run, resume=True, quiet=True)  # iteration 4 is skipped, 6 is due (and the end)
+    assert sorted(checkpoint.manager(run).all_steps()) == [2, 6]
+    assert [r["iteration"] for r in read_metrics(run)] == [1, 2, 3, 4, 5, 6]
+
+
 def test_exported_learner_warm_resumes_with_the_same_learner(tmp_path, tiny_cfg, one_chunk_run):
     """export_policy(learner=True) drops the env state; --resume on it restores params, Adam
     moments, lambda, rng, iteration and stage exactly, draws fresh envs, and trains on."""

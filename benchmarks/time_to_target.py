@@ -18,6 +18,10 @@ training, every trained phase as a learner export (about 2 MB each, with its met
 its phase name; on a fresh machine `mkdir -p RUN_DIR && tar xzf FILE.tgz -C RUN_DIR` and the
 same command go on from there. Such a resume draws fresh envs (a warm resume, not bit-for-bit).
 
+While a phase trains, the next phase's training chunk compiles in a thread into the persistent
+compilation cache (`JAX_COMPILATION_CACHE_DIR`, else RUN_DIR/jax_cache), so the next phase's
+startup loads it instead of compiling (`--no-ahead` turns this off).
+
 Training wall-clock is the sum over every call of every phase (metrics.jsonl's `wall_s`, compiles
 included). A call's startup (building the program, compiling the chunk, drawing the first
 state) is its first chunk's `wall_s` less that chunk's compute time. The evaluation's time is
@@ -31,14 +35,23 @@ import shutil
 import sys
 import tarfile
 import tempfile
+import threading
 import time
 from pathlib import Path
+
+import jax
 
 from benchmarks import paper_table
 from benchmarks.common import print_table, write_json
 from jaxnav import checkpoint
 from jaxnav import config as config_lib
 from jaxnav.configlib import ConfigError
+
+
+def cache_dir() -> str | None:
+    """The persistent compilation cache's folder, if one is configured."""
+    return jax.config.jax_compilation_cache_dir or None
+
 
 DENSITIES = tuple(int(d) for d in paper_table.DENSITIES)
 TARGETS = tuple(paper_table.PAPER["Ours (Full)"][3][str(d)] for d in DENSITIES)
@@ -86,27 +99,65 @@ def phase_summary(run: Path, cfg: config_lib.TrainConfig) -> dict:
     )
 
 
-def train_phases(phases: list[tuple[Path, config_lib.TrainConfig]], stop_after_s: float | None, quiet: bool) -> bool:
-    """Train what is left of every phase; False if the time limit stopped it first."""
+def precompile(cfg: config_lib.TrainConfig) -> None:
+    """Compile `cfg`'s first training chunk (and its initial state) into the persistent
+    compilation cache, so that the phase's own `train` call loads it instead of compiling."""
+    from jaxnav.train import build_program
+
+    prog = build_program(cfg)
+    state = jax.jit(prog.init)(jax.random.key(cfg.seed))
+    n = min(cfg.chunk_iterations, cfg.stage_iterations[0])
+    jax.jit(prog.run, static_argnums=1, donate_argnums=0).lower(state, n).compile()
+
+
+def _start_precompile(cfg: config_lib.TrainConfig) -> threading.Thread:
+    def work() -> None:
+        try:
+            precompile(cfg)
+        except Exception as e:  # the phase then compiles for itself
+            print(f"warning: compiling the next phase ahead failed ({type(e).__name__}: {e})", file=sys.stderr)
+
+    thread = threading.Thread(target=work, name="precompile", daemon=True)
+    thread.start()
+    return thread
+
+
+def train_phases(
+    phases: list[tuple[Path, config_lib.TrainConfig]], stop_after_s: float | None, quiet: bool, ahead: bool = True
+) -> bool:
+    """Train what is left of every phase; False if the time limit stopped it first.
+
+    With `ahead`, the next phase's chunk compiles in a thread while this one trains (the host's
+    cores are idle while the device runs a chunk), through the persistent compilation cache.
+    """
     from jaxnav.train import train
 
     t0 = time.perf_counter()
-    for run, cfg in phases:
-        done = done_iterations(run)
-        if done >= cfg.num_iterations:
-            continue
-        if done:
-            diff = checkpoint.config_diff(config_lib.to_dict(checkpoint.read_config(run)), config_lib.to_dict(cfg))
-            if diff:
-                raise ConfigError(f"{run} was started with another config: {diff} (use another --run-dir)")
-        left = None if stop_after_s is None else stop_after_s - (time.perf_counter() - t0)
-        if left is not None and left <= 0:
-            return False
-        print(f"phase {run.name}: iteration {done} of {cfg.num_iterations}")
-        train(cfg, run, resume=bool(done), quiet=quiet, stop_after_s=left)
-        if done_iterations(run) < cfg.num_iterations:
-            return False
-    return True
+    pending: threading.Thread | None = None
+    try:
+        for i, (run, cfg) in enumerate(phases):
+            done = done_iterations(run)
+            if done >= cfg.num_iterations:
+                continue
+            if done:
+                diff = checkpoint.config_diff(config_lib.to_dict(checkpoint.read_config(run)), config_lib.to_dict(cfg))
+                if diff:
+                    raise ConfigError(f"{run} was started with another config: {diff} (use another --run-dir)")
+            left = None if stop_after_s is None else stop_after_s - (time.perf_counter() - t0)
+            if left is not None and left <= 0:
+                return False
+            if pending is not None:
+                pending.join()
+            if ahead and i + 1 < len(phases) and cache_dir():
+                pending = _start_precompile(phases[i + 1][1])
+            print(f"phase {run.name}: iteration {done} of {cfg.num_iterations}")
+            train(cfg, run, resume=bool(done), quiet=quiet, stop_after_s=left)
+            if done_iterations(run) < cfg.num_iterations:
+                return False
+        return True
+    finally:
+        if pending is not None:  # a compile cannot be cancelled; let it end before the process does
+            pending.join()
 
 
 def evaluate(run: Path, episodes: int) -> tuple[dict, float]:
@@ -141,6 +192,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--episodes", type=int, default=1024, help="evaluation episodes per density")
     p.add_argument("--targets", type=float, nargs=3, default=TARGETS, metavar=("SR100", "SR200", "SR300"))
     p.add_argument("--quiet", action="store_true", help="no progress bars")
+    p.add_argument(
+        "--no-ahead",
+        action="store_true",
+        help="do not compile the next phase while this one trains (default: compile it ahead, through the "
+        "persistent compilation cache: $JAX_COMPILATION_CACHE_DIR, else RUN_DIR/jax_cache)",
+    )
     p.add_argument("--json", help="write the result here")
     p.add_argument("--export", metavar="FILE.tgz", help="after training, write every phase's learner state here")
     args = p.parse_args(argv)
@@ -156,7 +213,9 @@ def main(argv: list[str] | None = None) -> int:
                 raise ConfigError(f"--targets {t}: a success rate must be in [0, 1]")
         phases = phase_configs(configs, Path(args.run_dir), overrides)
         stop = args.stop_after_minutes * 60 if args.stop_after_minutes else None
-        finished = train_phases(phases, stop, args.quiet)
+        if not cache_dir() and not args.no_ahead:
+            jax.config.update("jax_compilation_cache_dir", str(Path(args.run_dir) / "jax_cache"))
+        finished = train_phases(phases, stop, args.quiet, ahead=not args.no_ahead)
     except (ConfigError, FileNotFoundError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

@@ -127,13 +127,14 @@ def train_phases(
 ) -> bool:
     """Train what is left of every phase; False if the time limit stopped it first.
 
-    With `ahead`, the next phase's chunk compiles in a thread while this one trains (the host's
-    cores are idle while the device runs a chunk), through the persistent compilation cache.
+    With `ahead`, the next phase's chunk compiles in a thread once this one's chunk is compiled
+    and training (the host's cores are idle while the device runs a chunk; two compiles at once
+    would slow each other), through the persistent compilation cache.
     """
     from jaxnav.train import train
 
     t0 = time.perf_counter()
-    pending: threading.Thread | None = None
+    ahead_of: list[threading.Thread] = []  # compiles of a next phase, started by `train`'s hook
     try:
         for i, (run, cfg) in enumerate(phases):
             done = done_iterations(run)
@@ -146,18 +147,18 @@ def train_phases(
             left = None if stop_after_s is None else stop_after_s - (time.perf_counter() - t0)
             if left is not None and left <= 0:
                 return False
-            if pending is not None:
-                pending.join()
-            if ahead and i + 1 < len(phases) and cache_dir():
-                pending = _start_precompile(phases[i + 1][1])
+            for thread in ahead_of:
+                thread.join()
+            nxt = phases[i + 1][1] if ahead and i + 1 < len(phases) and cache_dir() else None
+            hook = (lambda nxt=nxt: ahead_of.append(_start_precompile(nxt))) if nxt else None
             print(f"phase {run.name}: iteration {done} of {cfg.num_iterations}")
-            train(cfg, run, resume=bool(done), quiet=quiet, stop_after_s=left)
+            train(cfg, run, resume=bool(done), quiet=quiet, stop_after_s=left, on_compiled=hook)
             if done_iterations(run) < cfg.num_iterations:
                 return False
         return True
     finally:
-        if pending is not None:  # a compile cannot be cancelled; let it end before the process does
-            pending.join()
+        for thread in ahead_of:  # a compile cannot be cancelled; let it end before the process does
+            thread.join()
 
 
 def evaluate(run: Path, episodes: int) -> tuple[dict, float]:

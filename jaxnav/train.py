@@ -23,6 +23,7 @@ import json
 import math
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import jax
@@ -133,11 +134,13 @@ def train(
     quiet: bool = False,
     max_chunks: int | None = None,
     stop_after_s: float | None = None,
+    on_compiled: Callable[[], None] | None = None,
 ) -> dict:
     """Run (or resume) training into `run_dir`; returns the last iteration's metrics.
 
     `max_chunks` / `stop_after_s` end the call early after a checkpoint (resume later): for
-    machines with a per-command time limit.
+    machines with a per-command time limit. `on_compiled` is called once the first chunk is
+    compiled, as training starts (benchmarks.time_to_target compiles its next phase then).
     """
     from tqdm import tqdm
 
@@ -223,6 +226,8 @@ def train(
                 tc = time.perf_counter()
                 compiled[n] = jax.jit(prog.run, static_argnums=1, donate_argnums=0).lower(state, n).compile()
                 bar.write(f"compiled the training chunk ({n} iterations) in {time.perf_counter() - tc:.1f} s")
+                if on_compiled is not None and len(compiled) == 1:
+                    on_compiled()
             chunk = compiled[n]
             tc = time.perf_counter()
             new_state, metrics = chunk(state)

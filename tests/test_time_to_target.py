@@ -1,6 +1,9 @@
 """benchmarks/time_to_target.py: phases chained by init_from, per-call startup, resumable calls."""
 
 import json
+import os
+import subprocess
+import sys
 import tarfile
 from pathlib import Path
 
@@ -71,3 +74,30 @@ def test_a_recipe_goes_on_from_its_export_on_a_fresh_run_dir(tmp_path):
     # Phase 0's first call came along in its metrics: both calls count towards the wall-clock.
     assert (p0["iterations"], p0["calls"], p1["iterations"], p1["calls"]) == (2, 2, 2, 1)
     assert out["finished"] and out["all_met"]
+
+
+@pytest.mark.slow
+def test_the_next_phase_compiled_ahead_is_loaded_from_the_cache(tmp_path):
+    """A fresh process (the CLI), so that the persistent cache starts configured: while phase 0
+    trains, phase 1's chunk compiles in a thread; phase 1's own compile then hits the cache."""
+    run = tmp_path / "r"
+    # Phase 1 is another program (a reward constant differs), as a fine-tune is.
+    finetune = tmp_path / "finetune.yaml"
+    finetune.write_text(
+        Path("configs/smoke.yaml").read_text().replace("env:\n", "env:\n  collision_penalty: 150.0\n", 1)
+    )
+    args = ["--run-dir", str(run), "--quiet", "--episodes", "1", "--targets", "0", "0", "0"]
+    args += ["configs/smoke.yaml", str(finetune), "ppo.num_envs=16", "total_env_steps=1024"]
+    env = dict(os.environ, JAX_DEBUG_LOG_MODULES="jax._src.compiler")
+    env.pop("JAX_COMPILATION_CACHE_DIR", None)
+    out = subprocess.run(
+        [sys.executable, "-m", "benchmarks.time_to_target", *args], env=env, capture_output=True, text=True
+    )
+    assert out.returncode == 0, out.stderr[-2000:]
+    log = out.stdout + out.stderr
+    phase1 = log[log.index("phase 1-finetune") :]
+    # Phase 0's chunk was compiled (a miss), phase 1's loaded: the only run-program hit is after
+    # phase 1 starts, and no compile of it is logged as a miss there.
+    assert "cache hit for 'jit_run'" not in log[: log.index("phase 1-finetune")]
+    assert "cache hit for 'jit_run'" in phase1
+    assert any((run / "jax_cache").iterdir())

@@ -96,8 +96,8 @@ def test_the_next_phase_compiled_ahead_is_loaded_from_the_cache(tmp_path):
     assert out.returncode == 0, out.stderr[-2000:]
     log = out.stdout + out.stderr
     phase1 = log[log.index("phase 1-finetune") :]
-    # Phase 0's chunk was compiled (a miss), phase 1's loaded: the only run-program hit is after
-    # phase 1 starts, and no compile of it is logged as a miss there.
+    # Phase 0 compiled its chunk; phase 1 loaded its own from the cache (with --no-ahead it
+    # compiles it: the second assert fails).
     assert "cache hit for 'jit_run'" not in log[: log.index("phase 1-finetune")]
     assert "cache hit for 'jit_run'" in phase1
     assert any((run / "jax_cache").iterdir())

@@ -1,0 +1,27 @@
+#!/usr/bin/env bash
+# One GPU command (about 6 min, #5's next step), JSON into $OUT:
+# 1. where a training iteration's device time goes, kernel by kernel and by jaxnav source line
+#    (benchmarks.profile_kernels), for the paper config;
+# 2. training throughput of the paper config with XLA's defaults, then with two flag settings in
+#    fresh processes on the same card: command buffers (CUDA graphs) around loops and
+#    conditionals too (a program of many small kernels may be bound by launches), and no
+#    autotuning (compile time);
+# 3. the same profile with the dense encoder (network.encoder=mlp): the trainer without the convs;
+# 4. the env alone at 16,384 envs (#5's 10M target), re-measured on this card.
+set -o pipefail
+OUT=${OUT:-/tmp/jaxnav_out}
+mkdir -p "$OUT"
+nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader
+git log --oneline -1
+t=$(date +%s)
+TT="python -m benchmarks.train_throughput --config configs/paper.yaml --iterations 3 --reps 3"
+timeout 200 python -m benchmarks.profile_kernels --config configs/paper.yaml --iterations 2 --top 45 --json "$OUT/prof_paper.json"
+echo "[profile] kernels done after $(( $(date +%s) - t )) s"
+timeout 140 $TT --json "$OUT/tt_default.json"
+XLA_FLAGS=--xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,CUDNN,WHILE,CONDITIONAL \
+  timeout 140 $TT --json "$OUT/tt_cmdbuf_loops.json"
+XLA_FLAGS=--xla_gpu_autotune_level=0 timeout 140 $TT --json "$OUT/tt_autotune0.json"
+echo "[profile] flags done after $(( $(date +%s) - t )) s"
+timeout 100 python -m benchmarks.profile_kernels --config configs/paper.yaml --iterations 2 --top 20 --json "$OUT/prof_mlp.json" network.encoder=mlp
+timeout 80 python -m benchmarks.env_throughput --num-envs 16384 --variants env --steps 100 --json "$OUT/env16k.json"
+echo "[profile] done after $(( $(date +%s) - t )) s"

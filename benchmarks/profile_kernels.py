@@ -76,30 +76,45 @@ def scope(op_name: str) -> str:
     return "/".join(parts)
 
 
+def _line_events(line, named: bool) -> list[tuple[str, float, float]]:
+    out = []
+    for ev in line.events:
+        op = dict(ev.stats).get("hlo_op") or (ev.name if named else None)
+        if op:
+            out.append((str(op), float(ev.start_ns), float(ev.duration_ns)))
+    return out
+
+
 def kernel_events(trace_dir: str) -> tuple[list[tuple[str, float, float]], list[str]]:
-    """(hlo op, start ns, duration ns) of the device's kernels, and the trace lines read."""
+    """(hlo op, start ns, duration ns) of the device's kernels, and the trace lines read.
+
+    GPU: the kernels of the stream lines ("XLA Ops" repeats them, and is read only if no
+    stream line has any); CPU: the thunks, which carry an hlo_op stat, on the host's threads."""
     from jax.profiler import ProfileData
 
     path = sorted(glob.glob(os.path.join(trace_dir, "**", "*.xplane.pb"), recursive=True))[-1]
     data = ProfileData.from_file(path)
-    device_planes = [p for p in data.planes if p.name.startswith("/device:")]
-    events, lines_read = [], []
-    for plane in device_planes or [p for p in data.planes if p.name.startswith("/host:CPU")]:
+    device = [p for p in data.planes if p.name.startswith("/device:")]
+    lines = {}
+    for plane in device or [p for p in data.planes if p.name.startswith("/host:CPU")]:
         for line in plane.lines:
-            # GPU: kernels sit on the stream lines ("XLA Ops" repeats them); CPU: thunks
-            # carry an hlo_op stat on the client's threads.
-            if device_planes and not line.name.startswith("Stream"):
-                continue
-            hits = 0
-            for ev in line.events:
-                stats = dict(ev.stats)
-                op = stats.get("hlo_op") or (ev.name if device_planes else None)
-                if op:
-                    events.append((str(op), float(ev.start_ns), float(ev.duration_ns)))
-                    hits += 1
-            if hits:
-                lines_read.append(f"{plane.name} / {line.name}")
-    return events, lines_read
+            evs = _line_events(line, named=bool(device))
+            if evs:
+                lines[f"{plane.name} / {line.name}"] = evs
+    if device:
+        streams = {k: v for k, v in lines.items() if k.split(" / ")[-1].startswith("Stream")}
+        ops = {k: v for k, v in lines.items() if k.endswith("/ XLA Ops")}
+        lines = streams or ops or lines
+    return [e for evs in lines.values() for e in evs], sorted(lines)
+
+
+def _instruction(op: str, sources: dict) -> str:
+    """A kernel's HLO instruction name: GPU kernels are named like 'loop_add_fusion_3' for
+    the instruction 'loop_add_fusion.3'."""
+    if op in sources:
+        return op
+    dotted = re.sub(r"_(\d+)$", r".\1", op)
+    return dotted if dotted in sources else op
 
 
 def busy_ns(events: list[tuple[str, float, float]]) -> float:
@@ -142,7 +157,10 @@ def main() -> None:
     by_line: dict[tuple[str, str, str], list[float]] = collections.defaultdict(lambda: [0.0, 0, ""])
     by_file: dict[tuple[str, str], float] = collections.defaultdict(float)
     unmatched: collections.Counter = collections.Counter()
+    if not events:
+        raise SystemExit(f"no kernels found in the trace (lines: {lines_read})")
     for op, _, d in events:
+        op = _instruction(op, sources)
         op_name, where = sources.get(op, ("?", "?"))
         if op not in sources:
             unmatched[op] += 1

@@ -1,0 +1,41 @@
+"""benchmarks/profile_kernels.py: kernels traced, read back and charged to their source lines."""
+
+import tempfile
+
+import jax
+import jax.numpy as jnp
+
+from benchmarks.profile_kernels import busy_ns, hlo_sources, kernel_events, scope
+
+
+def _work(x):
+    y = jnp.sin(x) @ x.T  # the matmul line
+    return jnp.tanh(y).sum()
+
+
+def test_traced_kernels_are_charged_to_the_lines_that_made_them():
+    x = jnp.ones((256, 256))
+    compiled = jax.jit(_work).lower(x).compile()
+    sources = hlo_sources(compiled.as_text())
+    here = f"test_profile_kernels.py:{_work.__code__.co_firstlineno + 1}"
+    assert here in {where for _, where in sources.values()}
+    jax.block_until_ready(compiled(x))
+    trace_dir = tempfile.mkdtemp()
+    jax.profiler.start_trace(trace_dir)
+    jax.block_until_ready(compiled(x))
+    jax.profiler.stop_trace()
+    events, lines = kernel_events(trace_dir)
+    assert events and lines
+    # Some kernel of the call was an instruction of this module, from the matmul's line.
+    assert any(sources.get(op, ("", ""))[1] == here for op, _, _ in events)
+    assert all(d >= 0 for _, _, d in events)
+
+
+def test_busy_time_counts_overlapping_kernels_once():
+    events = [("a", 0.0, 10.0), ("b", 5.0, 10.0), ("c", 30.0, 5.0), ("d", 31.0, 1.0)]
+    assert busy_ns(events) == 15.0 + 5.0
+
+
+def test_scope_drops_loop_plumbing_and_the_primitive():
+    name = "jit(<lambda>)/while/body/closed_call/transpose(jvp(ActorCritic))/encoder/conv2/dot_general"
+    assert scope(name) == "transpose(jvp(ActorCritic))/encoder/conv2"

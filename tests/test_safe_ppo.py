@@ -143,7 +143,9 @@ def test_azimuth_padding_is_circular():
     [
         (True, "folded"),
         (True, "hybrid"),
-        (False, "folded"),
+        # The standard-conv ablation's lowering is the folded one of conv1/conv2 above (kept
+        # off the default run for CI time).
+        pytest.param(False, "folded", marks=pytest.mark.slow),
         # Without depthwise layers "hybrid" runs the same code as "folded".
         pytest.param(False, "hybrid", marks=pytest.mark.slow),
     ],

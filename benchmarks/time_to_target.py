@@ -102,12 +102,11 @@ def phase_summary(run: Path, cfg: config_lib.TrainConfig) -> dict:
 def precompile(cfg: config_lib.TrainConfig) -> None:
     """Compile `cfg`'s first training chunk (and its initial state) into the persistent
     compilation cache, so that the phase's own `train` call loads it instead of compiling."""
-    from jaxnav.train import build_program
+    from jaxnav.train import build_program, compile_chunk
 
     prog = build_program(cfg)
     state = jax.jit(prog.init)(jax.random.key(cfg.seed))
-    n = min(cfg.chunk_iterations, cfg.stage_iterations[0])
-    jax.jit(prog.run, static_argnums=1, donate_argnums=0).lower(state, n).compile()
+    compile_chunk(prog, state, min(cfg.chunk_iterations, cfg.stage_iterations[0]))
 
 
 def _start_precompile(cfg: config_lib.TrainConfig) -> threading.Thread:

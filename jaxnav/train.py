@@ -53,6 +53,12 @@ def build_program(cfg: config_lib.TrainConfig, mesh=None) -> Program:
     return make_program(cfg.ppo, env, net, init, cfg.num_iterations, mesh=mesh or data_mesh())
 
 
+def compile_chunk(prog: Program, state, n: int):
+    """The executable of `n` scanned iterations; it donates the state it is given. (Also how
+    benchmarks.time_to_target compiles a phase ahead: the same lowering finds the same cache entry.)"""
+    return jax.jit(prog.run, static_argnums=1, donate_argnums=0).lower(state, n).compile()
+
+
 def resolve_config_path(path: str | None) -> Path:
     if path is None:
         return DEFAULT_CONFIG
@@ -224,7 +230,7 @@ def train(
             n = min(cfg.chunk_iterations, ends[stage] - it)
             if n not in compiled:
                 tc = time.perf_counter()
-                compiled[n] = jax.jit(prog.run, static_argnums=1, donate_argnums=0).lower(state, n).compile()
+                compiled[n] = compile_chunk(prog, state, n)
                 bar.write(f"compiled the training chunk ({n} iterations) in {time.perf_counter() - tc:.1f} s")
                 if on_compiled is not None and len(compiled) == 1:
                     on_compiled()

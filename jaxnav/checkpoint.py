@@ -4,7 +4,9 @@ A run directory holds `config.yaml` and `checkpoints/<iteration>/` (orbax, writt
 temporary folder and renamed when complete, so a checkpoint is never half-written). Each
 checkpoint holds three items: `state` (the whole train state, tens of MB: the env state of
 every env), `learner` (params, optimiser state, lambda, rng, iteration, stage: about 2 MB) and
-`params`. `export_policy(..., learner=True)` writes a run directory without `state` that
+`params`. `state` and `learner` are stored packed, one flat array per dtype (a save costs
+orbax per array); checkpoints written leaf by leaf before that still restore.
+`export_policy(..., learner=True)` writes a run directory without `state` that
 `--resume` continues with freshly drawn envs: small enough to carry between machines.
 """
 
@@ -51,6 +53,54 @@ def _from_saved(saved: dict[str, Any], like: Any) -> Any:
         x = saved.get(f"{i:05d}", ref)
         out.append(jax.random.wrap_key_data(x) if _is_key(ref) else x)
     return jax.tree.unflatten(treedef, out)
+
+
+PACKED = "packed_"  # key prefix of a packed item: one flat array per dtype
+
+
+@jax.jit
+def _pack(flat: dict[str, Any]) -> dict[str, Any]:
+    """`_to_saveable`'s leaves concatenated into one 1-D array per dtype, in key order.
+
+    orbax spends about 1.4 ms per array on a save (2-core CPU: 340 arrays of 75 MB in total took
+    0.52 s, one array 0.05 s); the train state has about 175 and the learner 90. The outputs are
+    fresh buffers, so a background write may outlive the state (donated to the next chunk)."""
+    groups: dict[str, list] = {}
+    for k in sorted(flat):
+        groups.setdefault(PACKED + str(flat[k].dtype), []).append(flat[k].ravel())
+    return {k: jnp.concatenate(v) for k, v in groups.items()}
+
+
+def _unpack(packed: dict[str, Any], like: dict[str, Any]) -> dict[str, Any]:
+    """Inverse of `_pack`: the flat leaves shaped like `like` (a `_to_saveable` dict)."""
+    out, offset = {}, {}
+    for k in sorted(like):
+        g = PACKED + str(like[k].dtype)
+        i, n = offset.get(g, 0), like[k].size
+        out[k] = packed[g][i : i + n].reshape(like[k].shape)
+        offset[g] = i + n
+    return out
+
+
+def _abstract(tree: Any, packed: bool) -> dict[str, Any]:
+    """Shapes and dtypes of `tree`'s saved item, for a restore."""
+    flat = jax.eval_shape(_to_saveable, tree)
+    return jax.eval_shape(_pack, flat) if packed else flat
+
+
+def _is_packed(mgr: ocp.CheckpointManager, step: int, item: str) -> bool:
+    """Whether checkpoint `step` holds `item` packed (from 2026-12-17 on) or leaf by leaf."""
+    meta = ocp.StandardCheckpointHandler().metadata(Path(mgr.directory) / str(step) / item)
+    return any(k.startswith(PACKED) for k in meta.tree)
+
+
+def _restore_item(mgr: ocp.CheckpointManager, step: int, item: str, like: Any, **extra: Any) -> tuple[Any, dict]:
+    """(`like` with item `item` of checkpoint `step` put in, the other restored `extra` items)."""
+    packed = _is_packed(mgr, step, item)
+    abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, _abstract(like, packed))
+    out = mgr.restore(step, args=ocp.args.Composite(**{item: ocp.args.StandardRestore(abstract)}, **extra))
+    saved = _unpack(out[item], jax.eval_shape(_to_saveable, like)) if packed else out[item]
+    return _from_saved(saved, like), out
 
 
 def write_config(run_dir: Path, cfg: config_lib.TrainConfig) -> None:
@@ -170,11 +220,14 @@ def save(mgr: ocp.CheckpointManager, step: int, state: Any, cfg: config_lib.Trai
     """
     # The learner and the params again on their own: a warm resume and load_policy read them
     # without the env state.
-    items = {"state": _to_saveable(state), "learner": _to_saveable(_learner(state)), "params": state.params}
     # Device copies (about 75 MB for the paper config, microseconds on a GPU) that only orbax
     # holds: a background write must not read buffers the next chunk has donated. They stay
     # jax arrays, so a restore still checks shapes against its target.
-    copies = jax.tree.map(lambda x: x.copy(), items)
+    copies = {
+        "state": _pack(_to_saveable(state)),
+        "learner": _pack(_to_saveable(_learner(state))),
+        "params": jax.tree.map(lambda x: x.copy(), state.params),
+    }
     mgr.save(
         step,
         args=ocp.args.Composite(
@@ -199,9 +252,8 @@ def restore_learner(mgr: ocp.CheckpointManager, like: Any, step: int | None = No
     step = mgr.latest_step() if step is None else step
     if step is None or not has_item(mgr, step, "learner"):
         raise FileNotFoundError(f"no learner state in checkpoint {step} under {mgr.directory}")
-    abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, _to_saveable(_learner(like)))
-    out = mgr.restore(step, args=ocp.args.Composite(learner=ocp.args.StandardRestore(abstract)))
-    return like.replace(**_from_saved(out["learner"], _learner(like)))
+    learner, _ = _restore_item(mgr, step, "learner", _learner(like))
+    return like.replace(**learner)
 
 
 def restore(mgr: ocp.CheckpointManager, like: Any, step: int | None = None) -> tuple[Any, dict]:
@@ -209,11 +261,8 @@ def restore(mgr: ocp.CheckpointManager, like: Any, step: int | None = None) -> t
     step = mgr.latest_step() if step is None else step
     if step is None:
         raise FileNotFoundError(f"no checkpoint under {mgr.directory}")
-    abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, _to_saveable(like))
-    out = mgr.restore(
-        step, args=ocp.args.Composite(state=ocp.args.StandardRestore(abstract), config=ocp.args.JsonRestore())
-    )
-    return _from_saved(out["state"], like), out["config"]
+    state, out = _restore_item(mgr, step, "state", like, config=ocp.args.JsonRestore())
+    return state, out["config"]
 
 
 DETERMINISTIC = ("mean", "mode")

@@ -138,6 +138,42 @@ def test_a_background_save_survives_the_state_being_freed(tmp_path, tiny_cfg, on
     assert leaves_equal(checkpoint.load_policy(tmp_path / "run").params, restored.params)
 
 
+def test_checkpoints_are_packed_and_leaf_by_leaf_ones_still_restore(tmp_path, tiny_cfg, one_chunk_run):
+    """`state` and `learner` are saved as one array per dtype (orbax's cost is per array); a
+    checkpoint written leaf by leaf, as before, restores to the same state and learner."""
+    import orbax.checkpoint as ocp
+
+    from jaxnav.train import build_program
+
+    like = jax.jit(build_program(tiny_cfg).init)(jax.random.key(1))
+    mgr = checkpoint.manager(one_chunk_run)
+    state, saved_cfg = checkpoint.restore(mgr, like)
+    for item, tree in (("state", state), ("learner", checkpoint._learner(state))):
+        keys = ocp.StandardCheckpointHandler().metadata(one_chunk_run / "checkpoints" / "2" / item).tree
+        dtypes = {str(x.dtype) for x in checkpoint._to_saveable(tree).values()}
+        assert sorted(keys) == sorted(checkpoint.PACKED + d for d in dtypes), item
+        assert len(jax.tree.leaves(tree)) > 3 * len(keys)
+
+    old = checkpoint.manager(tmp_path / "old")
+    old.save(
+        2,
+        args=ocp.args.Composite(
+            state=ocp.args.StandardSave(checkpoint._to_saveable(state)),
+            learner=ocp.args.StandardSave(checkpoint._to_saveable(checkpoint._learner(state))),
+            config=ocp.args.JsonSave(saved_cfg),
+        ),
+    )
+    old.wait_until_finished()
+    assert not checkpoint._is_packed(old, 2, "state")
+    restored, cfg_dict = checkpoint.restore(old, like)
+    assert cfg_dict == saved_cfg
+    assert leaves_equal(checkpoint._to_saveable(restored), checkpoint._to_saveable(state))
+    warm = checkpoint.restore_learner(old, like)
+    assert leaves_equal(
+        checkpoint._to_saveable(checkpoint._learner(warm)), checkpoint._to_saveable(checkpoint._learner(state))
+    )
+
+
 def test_load_policy_is_jittable_and_vmappable(tiny_cfg, one_chunk_run):
     assert (one_chunk_run / "learning_curves.png").stat().st_size > 10_000
     policy = checkpoint.load_policy(one_chunk_run)

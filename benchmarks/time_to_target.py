@@ -100,13 +100,13 @@ def phase_summary(run: Path, cfg: config_lib.TrainConfig) -> dict:
 
 
 def precompile(cfg: config_lib.TrainConfig) -> None:
-    """Compile `cfg`'s first training chunk (and its initial state) into the persistent
+    """Compile `cfg`'s first training chunk (and its init) into the persistent
     compilation cache, so that the phase's own `train` call loads it instead of compiling."""
-    from jaxnav.train import build_program, compile_chunk
+    from jaxnav.train import build_program, chunk_length, compile_chunk, compile_init, stage_ends
 
     prog = build_program(cfg)
-    state = jax.jit(prog.init)(jax.random.key(cfg.seed))
-    compile_chunk(prog, state, min(cfg.chunk_iterations, cfg.stage_iterations[0]))
+    _, like = compile_init(prog, jax.random.key(cfg.seed))
+    compile_chunk(prog, like, chunk_length(0, stage_ends(cfg), cfg.chunk_iterations))
 
 
 def _start_precompile(cfg: config_lib.TrainConfig) -> threading.Thread:

@@ -99,7 +99,10 @@ def _restore_item(mgr: ocp.CheckpointManager, step: int, item: str, like: Any, *
     packed = _is_packed(mgr, step, item)
     abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, _abstract(like, packed))
     out = mgr.restore(step, args=ocp.args.Composite(**{item: ocp.args.StandardRestore(abstract)}, **extra))
-    saved = _unpack(out[item], jax.eval_shape(_to_saveable, like)) if packed else out[item]
+    saved = out[item]
+    if packed:  # the leaves laid out over the devices as in `like` (packed items are not)
+        flat = _to_saveable(like)
+        saved = {k: jax.device_put(x, getattr(flat[k], "sharding", None)) for k, x in _unpack(saved, flat).items()}
     return _from_saved(saved, like), out
 
 

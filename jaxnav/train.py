@@ -22,8 +22,10 @@ import argparse
 import json
 import math
 import sys
+import threading
 import time
 from collections.abc import Callable
+from concurrent.futures import Future
 from pathlib import Path
 
 import jax
@@ -54,9 +56,47 @@ def build_program(cfg: config_lib.TrainConfig, mesh=None) -> Program:
 
 
 def compile_chunk(prog: Program, state, n: int):
-    """The executable of `n` scanned iterations; it donates the state it is given. (Also how
-    benchmarks.time_to_target compiles a phase ahead: the same lowering finds the same cache entry.)"""
-    return jax.jit(prog.run, static_argnums=1, donate_argnums=0).lower(state, n).compile()
+    """The executable of `n` scanned iterations; it donates the state it is given. `state` may
+    be shapes alone (`compile_init`'s). (Also how benchmarks.time_to_target compiles a phase
+    ahead: the same lowering finds the same cache entry.)"""
+    # The state comes out sharded as it went in, so one executable serves every chunk (left to
+    # XLA, part of the env state came out replicated over two devices).
+    keep = (jax.tree.map(lambda x: x.sharding, state), None)
+    return jax.jit(prog.run, static_argnums=1, donate_argnums=0, out_shardings=keep).lower(state, n).compile()
+
+
+def compile_init(prog: Program, key: jax.Array):
+    """(the executable of `prog.init`, the train state's shapes, dtypes and shardings): enough
+    to compile the training chunk before the first state exists."""
+    init = jax.jit(prog.init).lower(key).compile()
+    like = jax.tree.map(
+        lambda s, sh: jax.ShapeDtypeStruct(s.shape, s.dtype, sharding=sh), init.out_info, init.output_shardings
+    )
+    return init, like
+
+
+def _in_background(fn: Callable, *args) -> Future:
+    """`fn(*args)` in a daemon thread: an error or exit of the caller does not wait for it."""
+    out: Future = Future()
+
+    def work() -> None:
+        try:
+            out.set_result(fn(*args))
+        except BaseException as e:  # re-raised by out.result()
+            out.set_exception(e)
+
+    threading.Thread(target=work, name="compile", daemon=True).start()
+    return out
+
+
+def stage_ends(cfg: config_lib.TrainConfig) -> list[int]:
+    """The iteration at which each curriculum stage ends (one stage without a curriculum)."""
+    return [int(x) for x in np.cumsum(cfg.stage_iterations)]
+
+
+def chunk_length(it: int, ends: list[int], chunk_iterations: int) -> int:
+    """Iterations of the chunk that starts at iteration `it`: chunks end at stage ends."""
+    return min(chunk_iterations, next(end for end in ends if it < end) - it)
 
 
 def resolve_config_path(path: str | None) -> Path:
@@ -155,7 +195,7 @@ def train(
     start_params = checkpoint.load_init_params(cfg.init_from, cfg) if cfg.init_from and not resume else None
     run_dir.mkdir(parents=True, exist_ok=True)
     prog = build_program(cfg)
-    ends = [int(x) for x in np.cumsum(cfg.stage_iterations)]  # iteration at which each stage ends
+    ends = stage_ends(cfg)
     mgr = checkpoint.manager(run_dir, cfg.keep_checkpoints, keep_steps=tuple(ends) if cfg.curriculum else ())
     _, init_params = make_network(cfg.network, cfg.env.observation_size)
 
@@ -173,31 +213,42 @@ def train(
     step = mgr.latest_step()
     if resume and step is None:
         raise FileNotFoundError(f"--resume: no checkpoint in {str(run_dir)!r}")
+    if not resume and step is not None:
+        raise FileExistsError(f"{str(run_dir)!r} already holds checkpoints: pass --resume or another --run-dir")
     # An exported learner (export_policy(learner=True)) has no env state: its envs are drawn
     # from a key of its own iteration, so a warm resume does not replay the run's first forests.
     warm = resume and not checkpoint.has_item(mgr, step, "state")
     key = jax.random.fold_in(jax.random.key(cfg.seed), step) if warm else jax.random.key(cfg.seed)
-    state = jax.jit(prog.init)(key)
+    init, like = compile_init(prog, key)
+    shardings = jax.tree.map(lambda x: x.sharding, like)
+    # The first chunk compiles (tens of seconds on a GPU, the compiler releasing the GIL) while
+    # the first state is drawn, restored or entered into its stage.
+    it = step if resume else 0
+    first = None
+    if it < cfg.num_iterations:
+        first_n = chunk_length(it, ends, cfg.chunk_iterations)
+        first = (first_n, _in_background(compile_chunk, prog, like, first_n), time.perf_counter())
+    state = init(key)
     logger = Logger(run_dir)
     if cfg.curriculum:
-        entered = jax.jit(enter, donate_argnums=0).lower(state, jnp.int32(0)).compile()
+        # Out shardings as the chunk was compiled for (left to XLA, the env state came out
+        # replicated over two devices).
+        entered = jax.jit(enter, donate_argnums=0, out_shardings=shardings).lower(state, jnp.int32(0)).compile()
         enter_stage = lambda state, stage: entered(state, jnp.asarray(stage, jnp.int32))
     if resume:
         if warm:
             state = checkpoint.restore_learner(mgr, state, step)
             if cfg.curriculum:
                 n = cfg.curriculum[int(state.stage)].num_obstacles
-                state = jax.jit(with_density)(state, jnp.asarray(n, jnp.int32))
+                state = jax.jit(with_density, out_shardings=shardings)(state, jnp.asarray(n, jnp.int32))
             print(f"warm resume at iteration {int(state.iteration)}: learner restored, envs drawn afresh")
         else:
             state, _ = checkpoint.restore(mgr, state)
         logger.truncate_after(int(state.iteration))
     else:
-        if step is not None:
-            raise FileExistsError(f"{str(run_dir)!r} already holds checkpoints: pass --resume or another --run-dir")
         if start_params is not None:
             # Same dtype and sharding as the fresh params, so the compiled chunk takes them as is.
-            put = lambda like, p: jax.device_put(jnp.asarray(p, like.dtype), like.sharding)  # noqa: E731
+            put = lambda ref, p: jax.device_put(jnp.asarray(p, ref.dtype), ref.sharding)  # noqa: E731
             params = jax.tree.map(put, state.params, start_params)
             state = state.replace(params=params)
             print(f"params from {cfg.init_from} (fresh optimiser, lambda {cfg.ppo.lambda_init})")
@@ -227,10 +278,14 @@ def train(
             if cfg.curriculum and stage != int(state.stage):
                 state = enter_stage(state, stage)
                 bar.write(f"stage {stage}: {cfg.curriculum[stage].num_obstacles} obstacles, actor head re-initialised")
-            n = min(cfg.chunk_iterations, ends[stage] - it)
+            n = chunk_length(it, ends, cfg.chunk_iterations)
             if n not in compiled:
-                tc = time.perf_counter()
-                compiled[n] = compile_chunk(prog, state, n)
+                if first is not None and first[0] == n:
+                    (_, future, tc), first = first, None
+                    compiled[n] = future.result()
+                else:
+                    tc = time.perf_counter()
+                    compiled[n] = compile_chunk(prog, like, n)
                 bar.write(f"compiled the training chunk ({n} iterations) in {time.perf_counter() - tc:.1f} s")
                 if on_compiled is not None and len(compiled) == 1:
                     on_compiled()

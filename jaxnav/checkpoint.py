@@ -82,12 +82,6 @@ def _unpack(packed: dict[str, Any], like: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
-def _abstract(tree: Any, packed: bool) -> dict[str, Any]:
-    """Shapes and dtypes of `tree`'s saved item, for a restore."""
-    flat = jax.eval_shape(_to_saveable, tree)
-    return jax.eval_shape(_pack, flat) if packed else flat
-
-
 def _is_packed(mgr: ocp.CheckpointManager, step: int, item: str) -> bool:
     """Whether checkpoint `step` holds `item` packed (from 2026-12-17 on) or leaf by leaf."""
     meta = ocp.StandardCheckpointHandler().metadata(Path(mgr.directory) / str(step) / item)
@@ -97,12 +91,12 @@ def _is_packed(mgr: ocp.CheckpointManager, step: int, item: str) -> bool:
 def _restore_item(mgr: ocp.CheckpointManager, step: int, item: str, like: Any, **extra: Any) -> tuple[Any, dict]:
     """(`like` with item `item` of checkpoint `step` put in, the other restored `extra` items)."""
     packed = _is_packed(mgr, step, item)
-    abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, _abstract(like, packed))
+    flat = _to_saveable(like)
+    abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, jax.eval_shape(_pack, flat) if packed else flat)
     out = mgr.restore(step, args=ocp.args.Composite(**{item: ocp.args.StandardRestore(abstract)}, **extra))
     saved = out[item]
     if packed:  # the leaves laid out over the devices as in `like` (packed items are not)
-        flat = _to_saveable(like)
-        saved = {k: jax.device_put(x, getattr(flat[k], "sharding", None)) for k, x in _unpack(saved, flat).items()}
+        saved = {k: jax.device_put(x, flat[k].sharding) for k, x in _unpack(saved, flat).items()}
     return _from_saved(saved, like), out
 
 

@@ -9,6 +9,7 @@
 # 3. the same profile with the dense encoder (network.encoder=mlp): the trainer without the convs;
 # 4. the env alone at 16,384 envs (#5's 10M target), re-measured on this card;
 # 5. how long a (packed) checkpoint save blocks the loop.
+# QUICK=1 runs parts 1, 2 without autotuning off, and 5 (about 4 min).
 set -o pipefail
 OUT=${OUT:-/tmp/jaxnav_out}
 mkdir -p "$OUT"
@@ -21,9 +22,9 @@ echo "[profile] kernels done after $(( $(date +%s) - t )) s"
 timeout 140 $TT --json "$OUT/tt_default.json"
 XLA_FLAGS=--xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,CUDNN,WHILE,CONDITIONAL \
   timeout 140 $TT --json "$OUT/tt_cmdbuf_loops.json"
-XLA_FLAGS=--xla_gpu_autotune_level=0 timeout 140 $TT --json "$OUT/tt_autotune0.json"
+[ -n "$QUICK" ] || XLA_FLAGS=--xla_gpu_autotune_level=0 timeout 140 $TT --json "$OUT/tt_autotune0.json"
 echo "[profile] flags done after $(( $(date +%s) - t )) s"
-timeout 100 python -m benchmarks.profile_kernels --config configs/paper.yaml --iterations 2 --top 20 --json "$OUT/prof_mlp.json" network.encoder=mlp
-timeout 80 python -m benchmarks.env_throughput --num-envs 16384 --variants env --steps 100 --json "$OUT/env16k.json"
+[ -n "$QUICK" ] || timeout 100 python -m benchmarks.profile_kernels --config configs/paper.yaml --iterations 2 --top 20 --json "$OUT/prof_mlp.json" network.encoder=mlp
+[ -n "$QUICK" ] || timeout 80 python -m benchmarks.env_throughput --num-envs 16384 --variants env --steps 100 --json "$OUT/env16k.json"
 timeout 90 python -m benchmarks.checkpoint_save --config configs/paper.yaml --saves 3 --gap 3 --json "$OUT/ckpt_packed.json"
 echo "[profile] done after $(( $(date +%s) - t )) s"

@@ -59,8 +59,8 @@ def compile_chunk(prog: Program, state, n: int):
     """The executable of `n` scanned iterations; it donates the state it is given. `state` may
     be shapes alone (`compile_init`'s). (Also how benchmarks.time_to_target compiles a phase
     ahead: the same lowering finds the same cache entry.)"""
-    # The state comes out sharded as it went in, so one executable serves every chunk (left to
-    # XLA, part of the env state came out replicated over two devices).
+    # The state comes out sharded as it went in, so one executable serves every chunk whatever
+    # XLA's propagation would pick (compiled from shapes alone, nothing else pins it).
     keep = (jax.tree.map(lambda x: x.sharding, state), None)
     return jax.jit(prog.run, static_argnums=1, donate_argnums=0, out_shardings=keep).lower(state, n).compile()
 
@@ -231,8 +231,7 @@ def train(
     state = init(key)
     logger = Logger(run_dir)
     if cfg.curriculum:
-        # Out shardings as the chunk was compiled for (left to XLA, the env state came out
-        # replicated over two devices).
+        # Out shardings as the chunk was compiled for, by construction rather than by XLA's choice.
         entered = jax.jit(enter, donate_argnums=0, out_shardings=shardings).lower(state, jnp.int32(0)).compile()
         enter_stage = lambda state, stage: entered(state, jnp.asarray(stage, jnp.int32))
     if resume:

@@ -13,6 +13,8 @@ orbax per array); checkpoints written leaf by leaf before that still restore.
 from __future__ import annotations
 
 import json
+import math
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -71,32 +73,61 @@ def _pack(flat: dict[str, Any]) -> dict[str, Any]:
     return {k: jnp.concatenate(v) for k, v in groups.items()}
 
 
-def _unpack(packed: dict[str, Any], like: dict[str, Any]) -> dict[str, Any]:
-    """Inverse of `_pack`: the flat leaves shaped like `like` (a `_to_saveable` dict)."""
+def _layout(flat: dict[str, Any]) -> dict[str, list]:
+    """Each leaf's [shape, dtype]: saved beside a packed item, which orbax cannot check leaf by leaf."""
+    return {k: [list(flat[k].shape), str(flat[k].dtype)] for k in sorted(flat)}
+
+
+@partial(jax.jit, static_argnums=1)
+def _unpack(packed: dict[str, Any], layout: tuple) -> dict[str, Any]:
+    """Inverse of `_pack`: the flat leaves of `layout` ((key, shape, dtype), ... in key order)."""
     out, offset = {}, {}
-    for k in sorted(like):
-        g = PACKED + str(like[k].dtype)
-        i, n = offset.get(g, 0), like[k].size
-        out[k] = packed[g][i : i + n].reshape(like[k].shape)
+    for k, shape, dtype in layout:
+        g, n = PACKED + dtype, math.prod(shape)
+        i = offset.get(g, 0)
+        out[k] = packed[g][i : i + n].reshape(shape)
         offset[g] = i + n
     return out
 
 
-def _is_packed(mgr: ocp.CheckpointManager, step: int, item: str) -> bool:
-    """Whether checkpoint `step` holds `item` packed (from 2026-12-17 on) or leaf by leaf."""
-    meta = ocp.StandardCheckpointHandler().metadata(Path(mgr.directory) / str(step) / item)
-    return any(k.startswith(PACKED) for k in meta.tree)
+def _saved(mgr: ocp.CheckpointManager, step: int, item: str) -> Any:
+    """orbax's metadata of an item: its arrays' names, shapes and dtypes, and custom metadata."""
+    return ocp.StandardCheckpointHandler().metadata(Path(mgr.directory) / str(step) / item)
+
+
+def _here(meta: Any) -> dict[str, jax.ShapeDtypeStruct]:
+    """A restore target for an item's arrays as saved, on this machine's first device (the
+    devices it was saved from need not exist here)."""
+    dev = jax.sharding.SingleDeviceSharding(jax.local_devices()[0])
+    return {k: jax.ShapeDtypeStruct(m.shape, m.dtype, sharding=dev) for k, m in meta.tree.items()}
 
 
 def _restore_item(mgr: ocp.CheckpointManager, step: int, item: str, like: Any, **extra: Any) -> tuple[Any, dict]:
-    """(`like` with item `item` of checkpoint `step` put in, the other restored `extra` items)."""
-    packed = _is_packed(mgr, step, item)
-    flat = _to_saveable(like)
-    abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, jax.eval_shape(_pack, flat) if packed else flat)
-    out = mgr.restore(step, args=ocp.args.Composite(**{item: ocp.args.StandardRestore(abstract)}, **extra))
+    """(`like` with item `item` of checkpoint `step` put in, the other restored `extra` items).
+
+    Packed items (from 2026-12-17 on) are checked leaf by leaf against their saved layout;
+    items written leaf by leaf, as before, are restored and checked by orbax directly."""
+    meta, flat = _saved(mgr, step, item), _to_saveable(like)
+    packed = any(k.startswith(PACKED) for k in meta.tree)
+    if packed:
+        have, want = (meta.custom_metadata or {}).get("layout"), _layout(flat)
+        if have != want:
+            have = have or {}
+            bad = [k for k in sorted(set(want) | set(have)) if have.get(k) != want.get(k)]
+            paths = [jax.tree_util.keystr(p) for p, _ in jax.tree_util.tree_flatten_with_path(like)[0]]
+            name = paths[int(bad[0])] if int(bad[0]) < len(paths) else f"leaf {bad[0]}"
+            raise ConfigError(
+                f"checkpoint {step} ({item}) does not match this run's train state: {len(bad)} leaves differ, "
+                f"first {name}: saved [shape, dtype] {have.get(bad[0])}, expected {want.get(bad[0])}"
+            )
+        target = _here(meta)
+    else:
+        target = jax.tree.map(ocp.utils.to_shape_dtype_struct, flat)
+    out = mgr.restore(step, args=ocp.args.Composite(**{item: ocp.args.StandardRestore(target)}, **extra))
     saved = out[item]
-    if packed:  # the leaves laid out over the devices as in `like` (packed items are not)
-        saved = {k: jax.device_put(x, flat[k].sharding) for k, x in _unpack(saved, flat).items()}
+    if packed:  # the leaves laid out over the devices as in `like`
+        leaves = _unpack(saved, tuple((k, tuple(shape), dtype) for k, (shape, dtype) in want.items()))
+        saved = {k: jax.device_put(x, flat[k].sharding) for k, x in leaves.items()}
     return _from_saved(saved, like), out
 
 
@@ -215,20 +246,21 @@ def save(mgr: ocp.CheckpointManager, step: int, state: Any, cfg: config_lib.Trai
     `mgr.wait_until_finished()` before reading them). A step counts only once orbax has
     committed all of its files, so an interrupted write leaves the previous checkpoint latest.
     """
+
     # The learner and the params again on their own: a warm resume and load_policy read them
-    # without the env state.
-    # Device copies (about 75 MB for the paper config, microseconds on a GPU) that only orbax
-    # holds: a background write must not read buffers the next chunk has donated. They stay
-    # jax arrays, so a restore still checks shapes against its target.
-    copies = {
-        "state": _pack(_to_saveable(state)),
-        "learner": _pack(_to_saveable(_learner(state))),
-        "params": jax.tree.map(lambda x: x.copy(), state.params),
-    }
+    # without the env state. Device copies (about 75 MB for the paper config, microseconds on a
+    # GPU: `_pack` writes fresh buffers) that only orbax holds: a background write must not
+    # read buffers the next chunk has donated.
+    def packed(tree: Any) -> ocp.args.StandardSave:
+        flat = _to_saveable(tree)
+        return ocp.args.StandardSave(_pack(flat), custom_metadata={"layout": _layout(flat)})
+
     mgr.save(
         step,
         args=ocp.args.Composite(
-            **{k: ocp.args.StandardSave(v) for k, v in copies.items()},
+            state=packed(state),
+            learner=packed(_learner(state)),
+            params=ocp.args.StandardSave(jax.tree.map(lambda x: x.copy(), state.params)),
             config=ocp.args.JsonSave(config_lib.to_dict(cfg)),
         ),
     )
@@ -339,7 +371,9 @@ def load_policy(
     step = mgr.latest_step() if step is None else step
     if step is None:
         raise FileNotFoundError(f"run {str(run_dir)!r} has no checkpoint yet")
-    abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, like)
+    # On this machine's first device: the devices a run trained on need not exist where it is evaluated.
+    dev = jax.sharding.SingleDeviceSharding(jax.local_devices()[0])
+    abstract = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=dev), like)
     try:
         out = mgr.restore(
             step,
@@ -378,27 +412,37 @@ def export_policy(run_dir_or_checkpoint: str | Path, dst: str | Path, note: str 
     src = manager(run_dir)
     step = src.latest_step() if step is None else step
     policy = load_policy(run_dir / CHECKPOINT_DIR / str(step))
-    raw = None
     if learner:
         if not has_item(src, step, "learner"):
             raise FileNotFoundError(f"checkpoint {step} of {str(run_dir)!r} has no learner state to export")
-        raw = src.restore(step, args=ocp.args.Composite(learner=ocp.args.StandardRestore()))["learner"]
-    return save_policy(dst, policy.params, policy.config, step=step, note=note, learner=raw)
+        meta = _saved(src, step, "learner")
+        raw = src.restore(step, args=ocp.args.Composite(learner=ocp.args.StandardRestore(_here(meta))))["learner"]
+        return save_policy(
+            dst, policy.params, policy.config, step=step, note=note, learner=raw, learner_metadata=meta.custom_metadata
+        )
+    return save_policy(dst, policy.params, policy.config, step=step, note=note)
 
 
 def save_policy(
-    dst: str | Path, params: Any, cfg: config_lib.TrainConfig, step: int = 0, note: str = "", learner: Any = None
+    dst: str | Path,
+    params: Any,
+    cfg: config_lib.TrainConfig,
+    step: int = 0,
+    note: str = "",
+    learner: Any = None,
+    learner_metadata: Any = None,
 ) -> Path:
     """Write `params` (of `cfg`'s network) as a policy-only run directory that `load_policy` reads.
 
-    `learner` (a saved learner item, see `export_policy`) is written beside them if given.
+    `learner` (a saved learner item as restored, see `export_policy`) is written beside them if
+    given, with its orbax `learner_metadata` (a packed item's layout).
     """
     dst = Path(dst)
     if dst.exists() and any(dst.iterdir()):
         raise FileExistsError(f"export destination {str(dst)!r} is not empty")
     items = dict(params=ocp.args.StandardSave(params), config=ocp.args.JsonSave(config_lib.to_dict(cfg)))
     if learner is not None:
-        items["learner"] = ocp.args.StandardSave(learner)
+        items["learner"] = ocp.args.StandardSave(learner, custom_metadata=learner_metadata)
     write_config(dst, cfg)
     out = manager(dst)
     out.save(step, args=ocp.args.Composite(**items))

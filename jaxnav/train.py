@@ -76,7 +76,8 @@ def compile_init(prog: Program, key: jax.Array):
 
 
 def _in_background(fn: Callable, *args) -> Future:
-    """`fn(*args)` in a daemon thread: an error or exit of the caller does not wait for it."""
+    """`fn(*args)` in a thread; `_settle` it before returning or raising without its result (a
+    process that exits while jaxlib compiles in a thread may abort)."""
     out: Future = Future()
 
     def work() -> None:
@@ -87,6 +88,12 @@ def _in_background(fn: Callable, *args) -> Future:
 
     threading.Thread(target=work, name="compile", daemon=True).start()
     return out
+
+
+def _settle(first: tuple | None) -> None:
+    """Wait for the first chunk's compile (`(n, future, t)` or None), ignoring its outcome."""
+    if first is not None:
+        first[1].exception()
 
 
 def stage_ends(cfg: config_lib.TrainConfig) -> list[int]:
@@ -218,6 +225,8 @@ def train(
     # An exported learner (export_policy(learner=True)) has no env state: its envs are drawn
     # from a key of its own iteration, so a warm resume does not replay the run's first forests.
     warm = resume and not checkpoint.has_item(mgr, step, "state")
+    if warm and not checkpoint.has_item(mgr, step, "learner"):
+        raise FileNotFoundError(f"--resume: checkpoint {step} in {str(run_dir)!r} has no train or learner state")
     key = jax.random.fold_in(jax.random.key(cfg.seed), step) if warm else jax.random.key(cfg.seed)
     init, like = compile_init(prog, key)
     shardings = jax.tree.map(lambda x: x.sharding, like)
@@ -228,33 +237,37 @@ def train(
     if it < cfg.num_iterations:
         first_n = chunk_length(it, ends, cfg.chunk_iterations)
         first = (first_n, _in_background(compile_chunk, prog, like, first_n), time.perf_counter())
-    state = init(key)
-    logger = Logger(run_dir)
-    if cfg.curriculum:
-        # Out shardings as the chunk was compiled for, by construction rather than by XLA's choice.
-        entered = jax.jit(enter, donate_argnums=0, out_shardings=shardings).lower(state, jnp.int32(0)).compile()
-        enter_stage = lambda state, stage: entered(state, jnp.asarray(stage, jnp.int32))
-    if resume:
-        if warm:
-            state = checkpoint.restore_learner(mgr, state, step)
-            if cfg.curriculum:
-                n = cfg.curriculum[int(state.stage)].num_obstacles
-                state = jax.jit(with_density, out_shardings=shardings)(state, jnp.asarray(n, jnp.int32))
-            print(f"warm resume at iteration {int(state.iteration)}: learner restored, envs drawn afresh")
-        else:
-            state, _ = checkpoint.restore(mgr, state)
-        logger.truncate_after(int(state.iteration))
-    else:
-        if start_params is not None:
-            # Same dtype and sharding as the fresh params, so the compiled chunk takes them as is.
-            put = lambda ref, p: jax.device_put(jnp.asarray(p, ref.dtype), ref.sharding)  # noqa: E731
-            params = jax.tree.map(put, state.params, start_params)
-            state = state.replace(params=params)
-            print(f"params from {cfg.init_from} (fresh optimiser, lambda {cfg.ppo.lambda_init})")
-        checkpoint.write_config(run_dir, cfg)
-        logger.path.unlink(missing_ok=True)
+    try:
+        state = init(key)
+        logger = Logger(run_dir)
         if cfg.curriculum:
-            state = enter_stage(state, 0)
+            # Out shardings as the chunk was compiled for, by construction rather than by XLA's choice.
+            entered = jax.jit(enter, donate_argnums=0, out_shardings=shardings).lower(state, jnp.int32(0)).compile()
+            enter_stage = lambda state, stage: entered(state, jnp.asarray(stage, jnp.int32))
+        if resume:
+            if warm:
+                state = checkpoint.restore_learner(mgr, state, step)
+                if cfg.curriculum:
+                    n = cfg.curriculum[int(state.stage)].num_obstacles
+                    state = jax.jit(with_density, out_shardings=shardings)(state, jnp.asarray(n, jnp.int32))
+                print(f"warm resume at iteration {int(state.iteration)}: learner restored, envs drawn afresh")
+            else:
+                state, _ = checkpoint.restore(mgr, state)
+            logger.truncate_after(int(state.iteration))
+        else:
+            if start_params is not None:
+                # Same dtype and sharding as the fresh params, so the compiled chunk takes them as is.
+                put = lambda ref, p: jax.device_put(jnp.asarray(p, ref.dtype), ref.sharding)  # noqa: E731
+                params = jax.tree.map(put, state.params, start_params)
+                state = state.replace(params=params)
+                print(f"params from {cfg.init_from} (fresh optimiser, lambda {cfg.ppo.lambda_init})")
+            checkpoint.write_config(run_dir, cfg)
+            logger.path.unlink(missing_ok=True)
+            if cfg.curriculum:
+                state = enter_stage(state, 0)
+    except BaseException:
+        _settle(first)  # a compile cannot be cancelled: let it end before the error does
+        raise
     total = cfg.num_iterations
     it = int(state.iteration)
     batch = cfg.ppo.batch_size
@@ -332,6 +345,7 @@ def train(
                 lam=f"{last['lagrange']:.3f}",
             )
     finally:
+        _settle(first)  # not taken if the call stopped before its first chunk
         mgr.wait_until_finished()  # no checkpoint left half-written at return or on an error
     bar.close()
     _plot(run_dir)

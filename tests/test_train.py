@@ -149,10 +149,14 @@ def test_checkpoints_are_packed_and_leaf_by_leaf_ones_still_restore(tmp_path, ti
     mgr = checkpoint.manager(one_chunk_run)
     state, saved_cfg = checkpoint.restore(mgr, like)
     for item, tree in (("state", state), ("learner", checkpoint._learner(state))):
-        keys = ocp.StandardCheckpointHandler().metadata(one_chunk_run / "checkpoints" / "2" / item).tree
+        keys = checkpoint._saved(mgr, 2, item).tree
         dtypes = {str(x.dtype) for x in checkpoint._to_saveable(tree).values()}
         assert sorted(keys) == sorted(checkpoint.PACKED + d for d in dtypes), item
         assert len(jax.tree.leaves(tree)) > 3 * len(keys)
+    # Same sizes per dtype, other shapes: the saved layout, not orbax, must refuse it.
+    flat_params = like.replace(params=jax.tree.map(lambda x: x.reshape(-1), like.params))
+    with pytest.raises(ConfigError, match=r"checkpoint 2 \(state\) does not match .* leaves differ"):
+        checkpoint.restore(mgr, flat_params)
 
     old = checkpoint.manager(tmp_path / "old")
     old.save(
@@ -164,7 +168,7 @@ def test_checkpoints_are_packed_and_leaf_by_leaf_ones_still_restore(tmp_path, ti
         ),
     )
     old.wait_until_finished()
-    assert not checkpoint._is_packed(old, 2, "state")
+    assert not any(k.startswith(checkpoint.PACKED) for k in checkpoint._saved(old, 2, "state").tree)
     restored, cfg_dict = checkpoint.restore(old, like)
     assert cfg_dict == saved_cfg
     assert leaves_equal(checkpoint._to_saveable(restored), checkpoint._to_saveable(state))
@@ -353,3 +357,15 @@ def test_training_on_two_devices_runs_every_chunk_and_resumes_bit_for_bit(tmp_pa
 
     r = run_on_two_cpu_devices(TWO_DEVICE_RUN, str(tmp_path))
     assert r.returncode == 0, r.stdout + r.stderr[-3000:]
+    # Saved over two devices, restored on this process's one (a run moved between machines).
+    from jaxnav.train import build_program
+
+    assert jax.device_count() == 1
+    run = tmp_path / "full"
+    cfg = checkpoint.read_config(run)
+    like = jax.jit(build_program(cfg).init)(jax.random.key(3))
+    state, _ = checkpoint.restore(checkpoint.manager(run), like)
+    warm = checkpoint.restore_learner(checkpoint.manager(run), like)
+    assert leaves_equal(state.params, checkpoint.load_policy(run).params)
+    assert leaves_equal(warm.opt_state, state.opt_state) and int(warm.iteration) == int(state.iteration) > 0
+    train(cfg, checkpoint.export_policy(run, tmp_path / "carry", learner=True), resume=True, quiet=True)

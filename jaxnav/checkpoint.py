@@ -95,11 +95,11 @@ def _saved(mgr: ocp.CheckpointManager, step: int, item: str) -> Any:
     return ocp.StandardCheckpointHandler().metadata(Path(mgr.directory) / str(step) / item)
 
 
-def _here(meta: Any) -> dict[str, jax.ShapeDtypeStruct]:
-    """A restore target for an item's arrays as saved, on this machine's first device (the
-    devices it was saved from need not exist here)."""
+def _here(tree: Any) -> Any:
+    """Restore targets of `tree`'s shapes and dtypes on this machine's first device: the devices
+    a run was saved from need not exist where it is restored."""
     dev = jax.sharding.SingleDeviceSharding(jax.local_devices()[0])
-    return {k: jax.ShapeDtypeStruct(m.shape, m.dtype, sharding=dev) for k, m in meta.tree.items()}
+    return jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=dev), tree)
 
 
 def _restore_item(mgr: ocp.CheckpointManager, step: int, item: str, like: Any, **extra: Any) -> tuple[Any, dict]:
@@ -120,7 +120,7 @@ def _restore_item(mgr: ocp.CheckpointManager, step: int, item: str, like: Any, *
                 f"checkpoint {step} ({item}) does not match this run's train state: {len(bad)} leaves differ, "
                 f"first {name}: saved [shape, dtype] {have.get(bad[0])}, expected {want.get(bad[0])}"
             )
-        target = _here(meta)
+        target = _here(dict(meta.tree))
     else:
         target = jax.tree.map(ocp.utils.to_shape_dtype_struct, flat)
     out = mgr.restore(step, args=ocp.args.Composite(**{item: ocp.args.StandardRestore(target)}, **extra))
@@ -371,13 +371,10 @@ def load_policy(
     step = mgr.latest_step() if step is None else step
     if step is None:
         raise FileNotFoundError(f"run {str(run_dir)!r} has no checkpoint yet")
-    # On this machine's first device: the devices a run trained on need not exist where it is evaluated.
-    dev = jax.sharding.SingleDeviceSharding(jax.local_devices()[0])
-    abstract = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=dev), like)
     try:
         out = mgr.restore(
             step,
-            args=ocp.args.Composite(params=ocp.args.StandardRestore(abstract)),
+            args=ocp.args.Composite(params=ocp.args.StandardRestore(_here(like))),
         )
     except (ValueError, KeyError) as e:
         raise ConfigError(f"checkpoint {step} in {str(run_dir)!r} does not match its config's network: {e}") from e
@@ -416,7 +413,8 @@ def export_policy(run_dir_or_checkpoint: str | Path, dst: str | Path, note: str 
         if not has_item(src, step, "learner"):
             raise FileNotFoundError(f"checkpoint {step} of {str(run_dir)!r} has no learner state to export")
         meta = _saved(src, step, "learner")
-        raw = src.restore(step, args=ocp.args.Composite(learner=ocp.args.StandardRestore(_here(meta))))["learner"]
+        target = ocp.args.StandardRestore(_here(dict(meta.tree)))
+        raw = src.restore(step, args=ocp.args.Composite(learner=target))["learner"]
         return save_policy(
             dst, policy.params, policy.config, step=step, note=note, learner=raw, learner_metadata=meta.custom_metadata
         )

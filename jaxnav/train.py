@@ -22,10 +22,9 @@ import argparse
 import json
 import math
 import sys
-import threading
 import time
 from collections.abc import Callable
-from concurrent.futures import Future
+from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 
 import jax
@@ -73,27 +72,6 @@ def compile_init(prog: Program, key: jax.Array):
         lambda s, sh: jax.ShapeDtypeStruct(s.shape, s.dtype, sharding=sh), init.out_info, init.output_shardings
     )
     return init, like
-
-
-def _in_background(fn: Callable, *args) -> Future:
-    """`fn(*args)` in a thread; `_settle` it before returning or raising without its result (a
-    process that exits while jaxlib compiles in a thread may abort)."""
-    out: Future = Future()
-
-    def work() -> None:
-        try:
-            out.set_result(fn(*args))
-        except BaseException as e:  # re-raised by out.result()
-            out.set_exception(e)
-
-    threading.Thread(target=work, name="compile", daemon=True).start()
-    return out
-
-
-def _settle(first: tuple | None) -> None:
-    """Wait for the first chunk's compile (`(n, future, t)` or None), ignoring its outcome."""
-    if first is not None:
-        first[1].exception()
 
 
 def stage_ends(cfg: config_lib.TrainConfig) -> list[int]:
@@ -232,11 +210,15 @@ def train(
     shardings = jax.tree.map(lambda x: x.sharding, like)
     # The first chunk compiles (tens of seconds on a GPU, the compiler releasing the GIL) while
     # the first state is drawn, restored or entered into its stage.
+    # A compile cannot be cancelled, and a process that exits while jaxlib compiles in a thread
+    # may abort: every way out of this call shuts the compiler down, waiting for it.
+    compiler = ThreadPoolExecutor(1, thread_name_prefix="compile")
+    pending: dict[int, Future] = {}  # chunk length -> its compile in flight
+    submitted = time.perf_counter()
     it = step if resume else 0
-    first = None
     if it < cfg.num_iterations:
         first_n = chunk_length(it, ends, cfg.chunk_iterations)
-        first = (first_n, _in_background(compile_chunk, prog, like, first_n), time.perf_counter())
+        pending[first_n] = compiler.submit(compile_chunk, prog, like, first_n)
     try:
         state = init(key)
         logger = Logger(run_dir)
@@ -266,7 +248,7 @@ def train(
             if cfg.curriculum:
                 state = enter_stage(state, 0)
     except BaseException:
-        _settle(first)  # a compile cannot be cancelled: let it end before the error does
+        compiler.shutdown()
         raise
     total = cfg.num_iterations
     it = int(state.iteration)
@@ -292,9 +274,8 @@ def train(
                 bar.write(f"stage {stage}: {cfg.curriculum[stage].num_obstacles} obstacles, actor head re-initialised")
             n = chunk_length(it, ends, cfg.chunk_iterations)
             if n not in compiled:
-                if first is not None and first[0] == n:
-                    (_, future, tc), first = first, None
-                    compiled[n] = future.result()
+                if n in pending:
+                    tc, compiled[n] = submitted, pending.pop(n).result()
                 else:
                     tc = time.perf_counter()
                     compiled[n] = compile_chunk(prog, like, n)
@@ -345,7 +326,7 @@ def train(
                 lam=f"{last['lagrange']:.3f}",
             )
     finally:
-        _settle(first)  # not taken if the call stopped before its first chunk
+        compiler.shutdown()
         mgr.wait_until_finished()  # no checkpoint left half-written at return or on an error
     bar.close()
     _plot(run_dir)

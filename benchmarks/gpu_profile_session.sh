@@ -8,8 +8,10 @@
 #    autotuning (compile time);
 # 3. the same profile with the dense encoder (network.encoder=mlp): the trainer without the convs;
 # 4. the env alone at 16,384 envs (#5's 10M target), re-measured on this card;
-# 5. how long a (packed) checkpoint save blocks the loop.
-# QUICK=1 runs parts 1, 2 without autotuning off, and 5 (about 4 min).
+# 5. how long a (packed) checkpoint save blocks the loop;
+# 6. the `dense` encoder lowering (standard convs as one Toeplitz matmul) beside `hybrid`, in the
+#    update alone (benchmarks.network_variants) and in training.
+# QUICK=1 skips autotuning off, the dense-encoder profile and the env (about 5 min).
 set -o pipefail
 OUT=${OUT:-/tmp/jaxnav_out}
 mkdir -p "$OUT"
@@ -19,9 +21,11 @@ t=$(date +%s)
 TT="python -m benchmarks.train_throughput --config configs/paper.yaml --iterations 3 --reps 3"
 timeout 200 python -m benchmarks.profile_kernels --config configs/paper.yaml --iterations 2 --top 45 --json "$OUT/prof_paper.json"
 echo "[profile] kernels done after $(( $(date +%s) - t )) s"
+timeout 120 python -m benchmarks.network_variants --variants hybrid-bf16 dense-bf16 --json "$OUT/variants_dense.json"
 timeout 140 $TT --json "$OUT/tt_default.json"
 XLA_FLAGS=--xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,CUDNN,WHILE,CONDITIONAL \
   timeout 140 $TT --json "$OUT/tt_cmdbuf_loops.json"
+timeout 140 $TT --json "$OUT/tt_dense.json" network.conv_impl=dense
 [ -n "$QUICK" ] || XLA_FLAGS=--xla_gpu_autotune_level=0 timeout 140 $TT --json "$OUT/tt_autotune0.json"
 echo "[profile] flags done after $(( $(date +%s) - t )) s"
 [ -n "$QUICK" ] || timeout 100 python -m benchmarks.profile_kernels --config configs/paper.yaml --iterations 2 --top 20 --json "$OUT/prof_mlp.json" network.encoder=mlp

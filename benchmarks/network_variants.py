@@ -7,7 +7,8 @@ over minibatches of --batch), median of --reps timed calls after a warm-up, comp
 Variants: `shifted` (jaxnav's convs as shifted slices + matmul, f32), `shifted-bf16` (the same
 in bfloat16), `folded` / `folded-bf16` (elevation folded into channels, each layer one matmul
 over azimuth patches with a kernel-built structured weight), `hybrid` / `hybrid-bf16` (folded
-standard convs, shifted depthwise convs), `flax-conv` (flax nn.Conv with
+standard convs, shifted depthwise convs), `dense` / `dense-bf16` (each standard conv one matmul of
+the flattened grid with its Toeplitz matrix, depthwise as in `hybrid`), `flax-conv` (flax nn.Conv with
 feature_group_count for the depthwise layers),
 `mlp` (an MLP of about the same parameter count: the ceiling).
 """
@@ -93,7 +94,7 @@ def main() -> None:
     p.add_argument("--batch", type=int, default=32768, help="minibatch size")
     p.add_argument("--minibatches", type=int, default=8)
     p.add_argument("--reps", type=int, default=3)
-    variants = ["shifted", "shifted-bf16", "folded", "folded-bf16", "hybrid", "hybrid-bf16", "flax-conv", "mlp"]
+    variants = ["shifted", "shifted-bf16", "folded", "folded-bf16", "hybrid", "hybrid-bf16", "dense", "dense-bf16", "flax-conv", "mlp"]
     p.add_argument("--variants", nargs="+", default=variants)
     p.add_argument("--json", default=None)
     args = p.parse_args()

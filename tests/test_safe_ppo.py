@@ -143,11 +143,13 @@ def test_azimuth_padding_is_circular():
     [
         (True, "folded"),
         (True, "hybrid"),
+        (True, "dense"),
         # The standard-conv ablation's lowering is the folded one of conv1/conv2 above (kept
         # off the default run for CI time).
         pytest.param(False, "folded", marks=pytest.mark.slow),
         # Without depthwise layers "hybrid" runs the same code as "folded".
         pytest.param(False, "hybrid", marks=pytest.mark.slow),
+        pytest.param(False, "dense", marks=pytest.mark.slow),
     ],
 )
 def test_conv_lowerings_compute_the_same_function_with_the_same_params(dsc, impl):

@@ -52,8 +52,10 @@ class NetworkConfig:
     # Same parameters, three lowerings: "shifted" (im2col over both axes, depthwise as shifted
     # multiply-adds), "folded" (elevation folded into channels: every layer is one matmul over
     # azimuth patches with a structured weight built from the kernel) and "hybrid" (folded
-    # standard convs, shifted depthwise ones: no [B, 9, 1280] patch tensor). See benchmarks/.
-    conv_impl: str = param("folded", choices=("shifted", "folded", "hybrid"))
+    # standard convs, shifted depthwise ones: no [B, 9, 1280] patch tensor) and "dense" (each
+    # standard conv one matmul of the whole flattened grid with its Toeplitz matrix: more FLOPs,
+    # no patches, one large GEMM; depthwise as in "hybrid"). See benchmarks/.
+    conv_impl: str = param("folded", choices=("shifted", "folded", "hybrid", "dense"))
     # "mlp" replaces the conv stack by two dense layers of about the same parameter count (the
     # LiDAR grid flattened): not the paper's network, but the like-for-like network for
     # comparing trainers with brax's MLP PPO (benchmarks/vs_brax.py).
@@ -93,6 +95,25 @@ def _selector(w_in: int, kw: int, sw: int) -> np.ndarray:
     return s
 
 
+def _circular_selector(h_in: int, kh: int, sh: int) -> np.ndarray:
+    """A[h, i, u] = 1 where azimuth input h feeds tap i of output u (circular padding kh // 2)."""
+    h_out = -(-h_in // sh)
+    a = np.zeros((h_in, kh, h_out), np.float32)
+    for u in range(h_out):
+        for i in range(kh):
+            a[(u * sh + i - kh // 2) % h_in, i, u] = 1.0
+    return a
+
+
+def _toeplitz_kernel(kernel: jax.Array, kh: int, kw: int, stride: tuple[int, int], h_in: int, w_in: int) -> jax.Array:
+    """A standard conv kernel [kh * kw * Cin, Cout] as the [H * W * Cin, Ho * Wo * Cout] matrix
+    acting on the flattened grid (circular azimuth, zero-padded elevation)."""
+    a = jnp.asarray(_circular_selector(h_in, kh, stride[0]), kernel.dtype)
+    s = jnp.asarray(_selector(w_in, kw, stride[1]), kernel.dtype)
+    k = kernel.reshape(kh, kw, -1, kernel.shape[-1])
+    return jnp.einsum("hiu,wjv,ijco->hwcuvo", a, s, k).reshape(h_in * w_in * k.shape[2], -1)
+
+
 def _az_patches(x: jax.Array, kh: int, sh: int) -> jax.Array:
     """[B, H, F] -> [B, ceil(H / sh), kh * F]: circular azimuth patches of a folded tensor."""
     h = x.shape[1]
@@ -125,6 +146,7 @@ class Conv(nn.Module):
     stride: tuple[int, int]
     dtype: jnp.dtype = jnp.float32
     folded: bool = False
+    dense: bool = False
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
@@ -133,6 +155,9 @@ class Conv(nn.Module):
         kernel = self.param("kernel", nn.initializers.lecun_normal(), (kh * kw * c, self.features))
         bias = self.param("bias", nn.initializers.zeros, (self.features,)).astype(self.dtype)
         x = x.astype(self.dtype)
+        if self.dense:
+            y = x.reshape(b, -1) @ _toeplitz_kernel(kernel, kh, kw, self.stride, h, w).astype(self.dtype)
+            return y.reshape(b, -(-h // sh), -(-w // sw), self.features) + bias
         if not self.folded:
             patches = jnp.concatenate(_shifted(x, self.kernel, self.stride), axis=-1)
             return patches @ kernel.astype(self.dtype) + bias
@@ -183,12 +208,13 @@ class LidarEncoder(nn.Module):
     def _convs(self, x: jax.Array, act: Callable, dt: jnp.dtype) -> jax.Array:
         folded = self.cfg.conv_impl in ("folded", "hybrid")
         folded_dw = self.cfg.conv_impl == "folded"
+        dense = self.cfg.conv_impl == "dense"
         for i, ((kernel, stride), ch) in enumerate(zip(CONV_LAYOUT, self.cfg.conv_channels, strict=True)):
             if i >= 2 and self.cfg.dsc:
                 x = DepthwiseConv(kernel, stride, dtype=dt, folded=folded_dw, name=f"dsc{i + 1}_depthwise")(x)
                 x = nn.Dense(ch, dtype=dt, name=f"dsc{i + 1}_pointwise")(x)
             else:
-                x = Conv(ch, kernel, stride, dtype=dt, folded=folded, name=f"conv{i + 1}")(x)
+                x = Conv(ch, kernel, stride, dtype=dt, folded=folded, dense=dense, name=f"conv{i + 1}")(x)
             x = act(x)
         return x.reshape(*x.shape[:-3], -1)
 

@@ -94,7 +94,18 @@ def main() -> None:
     p.add_argument("--batch", type=int, default=32768, help="minibatch size")
     p.add_argument("--minibatches", type=int, default=8)
     p.add_argument("--reps", type=int, default=3)
-    variants = ["shifted", "shifted-bf16", "folded", "folded-bf16", "hybrid", "hybrid-bf16", "dense", "dense-bf16", "flax-conv", "mlp"]
+    variants = [
+        "shifted",
+        "shifted-bf16",
+        "folded",
+        "folded-bf16",
+        "hybrid",
+        "hybrid-bf16",
+        "dense",
+        "dense-bf16",
+        "flax-conv",
+        "mlp",
+    ]
     p.add_argument("--variants", nargs="+", default=variants)
     p.add_argument("--json", default=None)
     args = p.parse_args()

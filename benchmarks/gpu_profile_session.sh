@@ -10,7 +10,8 @@
 # 4. the env alone at 16,384 envs (#5's 10M target), re-measured on this card;
 # 5. how long a (packed) checkpoint save blocks the loop;
 # 6. the `dense` encoder lowering (standard convs as one Toeplitz matmul) beside `hybrid`, in the
-#    update alone (benchmarks.network_variants) and in training.
+#    update alone (benchmarks.network_variants) and in training; and Adam over one flat vector
+#    (ppo.flat_optimizer=true) in training.
 # QUICK=1 skips autotuning off, the dense-encoder profile and the env (about 5 min).
 set -o pipefail
 OUT=${OUT:-/tmp/jaxnav_out}
@@ -26,6 +27,7 @@ timeout 140 $TT --json "$OUT/tt_default.json"
 XLA_FLAGS=--xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,CUDNN,WHILE,CONDITIONAL \
   timeout 140 $TT --json "$OUT/tt_cmdbuf_loops.json"
 timeout 140 $TT --json "$OUT/tt_dense.json" network.conv_impl=dense
+timeout 140 $TT --json "$OUT/tt_flatopt.json" ppo.flat_optimizer=true
 [ -n "$QUICK" ] || XLA_FLAGS=--xla_gpu_autotune_level=0 timeout 140 $TT --json "$OUT/tt_autotune0.json"
 echo "[profile] flags done after $(( $(date +%s) - t )) s"
 [ -n "$QUICK" ] || timeout 100 python -m benchmarks.profile_kernels --config configs/paper.yaml --iterations 2 --top 20 --json "$OUT/prof_mlp.json" network.encoder=mlp

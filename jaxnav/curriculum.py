@@ -53,9 +53,16 @@ def switch_stage(state: TrainState, fresh_params, num_obstacles: jax.Array, stag
     """
     params = dict(state.params)
     params[ACTOR_OUTPUT_LAYER] = fresh_params[ACTOR_OUTPUT_LAYER]
-    opt_state = jax.tree_util.tree_map_with_path(
-        lambda path, x: jnp.zeros_like(x) if _is_actor_head(path) else x, state.opt_state
-    )
+    # With ppo.flat_optimizer the moments are one vector in jax.tree.leaves(params) order.
+    head = jax.tree_util.tree_map_with_path(lambda path, x: jnp.full(x.shape, _is_actor_head(path)), params)
+    flat_head = jnp.concatenate([x.reshape(-1) for x in jax.tree.leaves(head)])
+
+    def zero_head(path, x):
+        if _is_actor_head(path):
+            return jnp.zeros_like(x)
+        return jnp.where(flat_head, 0, x) if x.shape == flat_head.shape else x
+
+    opt_state = jax.tree_util.tree_map_with_path(zero_head, state.opt_state)
     return with_density(state.replace(params=params, opt_state=opt_state, stage=stage), num_obstacles)
 
 

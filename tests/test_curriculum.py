@@ -4,6 +4,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from jax.flatten_util import ravel_pytree
 
 from jaxnav import checkpoint
 from jaxnav import config as C
@@ -16,8 +17,9 @@ TINY = ["ppo.num_envs=8", "ppo.unroll_length=8", "ppo.num_minibatches=2", "ppo.u
 STAGES = "curriculum=[{num_obstacles: 5, env_steps: 256}, {num_obstacles: 20, env_steps: 256}]"
 
 
-def test_stage_switch_reinitialises_exactly_the_actor_output_layer():
-    cfg = C.load("configs/smoke.yaml", TINY)
+@pytest.mark.parametrize("flat", [False, True])
+def test_stage_switch_reinitialises_exactly_the_actor_output_layer(flat):
+    cfg = C.load("configs/smoke.yaml", [*TINY, f"ppo.flat_optimizer={flat}"])
     prog = build_program(cfg)
     state = jax.jit(prog.init)(jax.random.key(0))
     # Non-zero Adam moments everywhere, distinct per leaf (cheaper than compiling an iteration).
@@ -42,8 +44,10 @@ def test_stage_switch_reinitialises_exactly_the_actor_output_layer():
             assert same, name  # encoder, trunk, critics bit-identical
     # Adam moments: zero for the new head, untouched elsewhere.
     adam_old, adam_new = state.opt_state[1][0], new.opt_state[1][0]
+    # Flat: one moment vector, in jax.tree.leaves(params) order.
+    unravel = ravel_pytree(state.params)[1] if flat else (lambda x: x)
     for moment in ("mu", "nu"):
-        old_m, new_m = getattr(adam_old, moment), getattr(adam_new, moment)
+        old_m, new_m = (unravel(getattr(a, moment)) for a in (adam_old, adam_new))
         assert float(jnp.abs(old_m[ACTOR_OUTPUT_LAYER]["kernel"]).sum()) > 0
         assert float(jnp.abs(new_m[ACTOR_OUTPUT_LAYER]["kernel"]).sum()) == 0
         np.testing.assert_array_equal(old_m["encoder"]["embed"]["kernel"], new_m["encoder"]["embed"]["kernel"])

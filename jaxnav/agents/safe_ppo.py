@@ -44,6 +44,10 @@ class PPOConfig:
     cost_value_coef: float = param(0.5, lo=0.0)
     entropy_coef: float = param(0.01, lo=0.0, doc="0.001 let the Beta collapse to a constant action")
     max_grad_norm: float = param(0.5, lo=0.0, lo_open=True)
+    # Adam over one raveled parameter vector (optax.flatten): a few large kernels instead of a
+    # few per parameter leaf. Same arithmetic; the optimizer state is then flat, so checkpoints
+    # of one setting do not resume with the other.
+    flat_optimizer: bool = param(False)
     reward_scale: float = param(0.1, lo=0.0, lo_open=True, doc="rewards are scaled before GAE")
     normalize_advantage: bool = param(True)
     safe: bool = param(True, doc="PPO-Lagrangian; False is plain PPO")
@@ -178,7 +182,8 @@ def ppo_loss(
 
 def make_optimizer(cfg: PPOConfig, total_updates: int) -> optax.GradientTransformation:
     lr = optax.linear_schedule(cfg.learning_rate, 0.0, max(total_updates, 1)) if cfg.anneal_lr else cfg.learning_rate
-    return optax.chain(optax.clip_by_global_norm(cfg.max_grad_norm), optax.adam(lr, eps=1e-5))
+    opt = optax.chain(optax.clip_by_global_norm(cfg.max_grad_norm), optax.adam(lr, eps=1e-5))
+    return optax.flatten(opt) if cfg.flat_optimizer else opt
 
 
 EPISODE_METRICS = ("success", "collision", "abnormal", "timeout")

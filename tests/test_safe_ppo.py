@@ -243,3 +243,23 @@ def test_rollout_next_values_are_values_of_the_true_next_states():
     # Both paths ran: a step where more envs truncated than the gathered forward holds (8),
     # and steps with a few.
     assert max(truncations) > 8 and any(0 < n <= 8 for n in truncations), truncations
+
+
+def test_flat_optimizer_takes_the_same_steps_as_the_per_leaf_one():
+    """ppo.flat_optimizer changes the kernels, not the arithmetic (up to summation order)."""
+    from jaxnav import config as C
+    from jaxnav.train import build_program
+
+    tiny = ["ppo.num_envs=8", "ppo.unroll_length=8", "ppo.num_minibatches=2", "ppo.update_epochs=2"]
+    tiny += ["network.encoder=mlp", "network.mlp_hidden=32"]  # the optimizer is what is tested
+    out = []
+    for flat in (False, True):
+        prog = build_program(C.load("configs/smoke.yaml", [*tiny, f"ppo.flat_optimizer={flat}"]))
+        start = jax.jit(prog.init)(jax.random.key(0))
+        out.append(jax.jit(prog.run, static_argnums=1)(start, 2)[0])
+    tree, flat = out
+    assert jax.tree.structure(flat.opt_state) != jax.tree.structure(tree.opt_state)  # one moment vector
+    pairs = zip(jax.tree.leaves(start.params), jax.tree.leaves(tree.params), jax.tree.leaves(flat.params), strict=True)
+    assert max(float(jnp.abs(a - b).max()) for a, b, _ in pairs) > 1e-4  # it trained
+    for a, b in zip(jax.tree.leaves(tree.params), jax.tree.leaves(flat.params), strict=True):
+        np.testing.assert_allclose(b, a, rtol=1e-5, atol=1e-6)

@@ -45,8 +45,7 @@ class PPOConfig:
     entropy_coef: float = param(0.01, lo=0.0, doc="0.001 let the Beta collapse to a constant action")
     max_grad_norm: float = param(0.5, lo=0.0, lo_open=True)
     # Adam over one raveled parameter vector (optax.flatten): a few large kernels instead of a
-    # few per parameter leaf. Same arithmetic; the optimizer state is then flat, so checkpoints
-    # of one setting do not resume with the other.
+    # few per parameter leaf. Same arithmetic; the optimizer state is then one vector.
     flat_optimizer: bool = param(False)
     reward_scale: float = param(0.1, lo=0.0, lo_open=True, doc="rewards are scaled before GAE")
     normalize_advantage: bool = param(True)

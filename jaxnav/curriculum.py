@@ -53,13 +53,15 @@ def switch_stage(state: TrainState, fresh_params, num_obstacles: jax.Array, stag
     """
     params = dict(state.params)
     params[ACTOR_OUTPUT_LAYER] = fresh_params[ACTOR_OUTPUT_LAYER]
-    # With ppo.flat_optimizer the moments are one vector in jax.tree.leaves(params) order.
+    # With ppo.flat_optimizer no optimizer leaf is the head's: the moments are one vector in
+    # jax.tree.leaves(params) order, zeroed where the head's leaves lie.
+    tree_layout = any(_is_actor_head(path) for path, _ in jax.tree_util.tree_leaves_with_path(state.opt_state))
     head = jax.tree_util.tree_map_with_path(lambda path, x: jnp.full(x.shape, _is_actor_head(path)), params)
     flat_head = jnp.concatenate([x.reshape(-1) for x in jax.tree.leaves(head)])
 
     def zero_head(path, x):
-        if _is_actor_head(path):
-            return jnp.zeros_like(x)
+        if tree_layout:
+            return jnp.zeros_like(x) if _is_actor_head(path) else x
         return jnp.where(flat_head, 0, x) if x.shape == flat_head.shape else x
 
     opt_state = jax.tree_util.tree_map_with_path(zero_head, state.opt_state)

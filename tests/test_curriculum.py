@@ -24,7 +24,13 @@ def test_stage_switch_reinitialises_exactly_the_actor_output_layer(flat):
     state = jax.jit(prog.init)(jax.random.key(0))
     # Non-zero Adam moments everywhere, distinct per leaf (cheaper than compiling an iteration).
     leaves, treedef = jax.tree.flatten(state.opt_state)
-    moments = [x + (i + 1.0) if jnp.issubdtype(x.dtype, jnp.floating) else x for i, x in enumerate(leaves)]
+    # Distinct per position too: the flat layout holds every leaf's moments in one vector.
+    moments = [
+        x + (i + 1.0) + jnp.arange(x.size, dtype=x.dtype).reshape(x.shape)
+        if jnp.issubdtype(x.dtype, jnp.floating)
+        else x
+        for i, x in enumerate(leaves)
+    ]
     state = state.replace(opt_state=jax.tree.unflatten(treedef, moments))
     _, init = make_network(cfg.network)
     fresh = init(jax.random.key(99))
@@ -48,9 +54,13 @@ def test_stage_switch_reinitialises_exactly_the_actor_output_layer(flat):
     unravel = ravel_pytree(state.params)[1] if flat else (lambda x: x)
     for moment in ("mu", "nu"):
         old_m, new_m = (unravel(getattr(a, moment)) for a in (adam_old, adam_new))
-        assert float(jnp.abs(old_m[ACTOR_OUTPUT_LAYER]["kernel"]).sum()) > 0
-        assert float(jnp.abs(new_m[ACTOR_OUTPUT_LAYER]["kernel"]).sum()) == 0
-        np.testing.assert_array_equal(old_m["encoder"]["embed"]["kernel"], new_m["encoder"]["embed"]["kernel"])
+        for name in old_m:
+            for a, b in zip(jax.tree.leaves(old_m[name]), jax.tree.leaves(new_m[name]), strict=True):
+                assert float(jnp.abs(a).min()) > 0
+                if name == ACTOR_OUTPUT_LAYER:
+                    assert float(jnp.abs(b).max()) == 0  # kernel and bias
+                else:
+                    np.testing.assert_array_equal(a, b)
     np.testing.assert_array_equal(new.env_state.info["num_obstacles"], 17)
     assert int(new.stage) == 1 and float(new.lagrange) == float(state.lagrange)
 

@@ -20,6 +20,7 @@ import dataclasses
 
 import jax
 import jax.numpy as jnp
+from jax.flatten_util import ravel_pytree
 
 from jaxnav.agents.networks import ACTOR_OUTPUT_LAYER
 from jaxnav.agents.safe_ppo import TrainState
@@ -53,18 +54,15 @@ def switch_stage(state: TrainState, fresh_params, num_obstacles: jax.Array, stag
     """
     params = dict(state.params)
     params[ACTOR_OUTPUT_LAYER] = fresh_params[ACTOR_OUTPUT_LAYER]
-    # With ppo.flat_optimizer no optimizer leaf is the head's: the moments are one vector in
-    # jax.tree.leaves(params) order, zeroed where the head's leaves lie.
-    tree_layout = any(_is_actor_head(path) for path, _ in jax.tree_util.tree_leaves_with_path(state.opt_state))
-    head = jax.tree_util.tree_map_with_path(lambda path, x: jnp.full(x.shape, _is_actor_head(path)), params)
-    flat_head = jnp.concatenate([x.reshape(-1) for x in jax.tree.leaves(head)])
-
-    def zero_head(path, x):
-        if tree_layout:
-            return jnp.zeros_like(x) if _is_actor_head(path) else x
-        return jnp.where(flat_head, 0, x) if x.shape == flat_head.shape else x
-
-    opt_state = jax.tree_util.tree_map_with_path(zero_head, state.opt_state)
+    if any(_is_actor_head(path) for path, _ in jax.tree_util.tree_leaves_with_path(state.opt_state)):
+        opt_state = jax.tree_util.tree_map_with_path(
+            lambda path, x: jnp.zeros_like(x) if _is_actor_head(path) else x, state.opt_state
+        )
+    else:  # ppo.flat_optimizer: the moments are vectors raveled like the params
+        head = ravel_pytree(
+            jax.tree_util.tree_map_with_path(lambda p, x: jnp.full(x.shape, _is_actor_head(p)), params)
+        )[0]
+        opt_state = jax.tree.map(lambda x: jnp.where(head, 0, x) if x.shape == head.shape else x, state.opt_state)
     return with_density(state.replace(params=params, opt_state=opt_state, stage=stage), num_obstacles)
 
 

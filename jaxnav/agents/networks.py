@@ -107,11 +107,11 @@ def _circular_selector(h_in: int, kh: int, sh: int) -> np.ndarray:
 
 def _toeplitz_kernel(kernel: jax.Array, kh: int, kw: int, stride: tuple[int, int], h_in: int, w_in: int) -> jax.Array:
     """A standard conv kernel [kh * kw * Cin, Cout] as the [H * W * Cin, Ho * Wo * Cout] matrix
-    acting on the flattened grid (circular azimuth, zero-padded elevation)."""
+    acting on the flattened grid: the folded kernel spread over azimuth by a circular selector."""
+    f = _fold_kernel(kernel, kh, kw, stride[1], w_in, depthwise=False)
+    f = f.reshape(kh, -1, f.shape[-1])  # [kh, W * Cin, Wo * Cout]
     a = jnp.asarray(_circular_selector(h_in, kh, stride[0]), kernel.dtype)
-    s = jnp.asarray(_selector(w_in, kw, stride[1]), kernel.dtype)
-    k = kernel.reshape(kh, kw, -1, kernel.shape[-1])
-    return jnp.einsum("hiu,wjv,ijco->hwcuvo", a, s, k).reshape(h_in * w_in * k.shape[2], -1)
+    return jnp.einsum("hiu,ifg->hfug", a, f).reshape(h_in * f.shape[1], -1)
 
 
 def _az_patches(x: jax.Array, kh: int, sh: int) -> jax.Array:
@@ -145,8 +145,7 @@ class Conv(nn.Module):
     kernel: tuple[int, int]
     stride: tuple[int, int]
     dtype: jnp.dtype = jnp.float32
-    folded: bool = False
-    dense: bool = False
+    lowering: str = "shifted"  # "shifted", "folded" or "dense"
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
@@ -155,10 +154,10 @@ class Conv(nn.Module):
         kernel = self.param("kernel", nn.initializers.lecun_normal(), (kh * kw * c, self.features))
         bias = self.param("bias", nn.initializers.zeros, (self.features,)).astype(self.dtype)
         x = x.astype(self.dtype)
-        if self.dense:
+        if self.lowering == "dense":
             y = x.reshape(b, -1) @ _toeplitz_kernel(kernel, kh, kw, self.stride, h, w).astype(self.dtype)
             return y.reshape(b, -(-h // sh), -(-w // sw), self.features) + bias
-        if not self.folded:
+        if self.lowering == "shifted":
             patches = jnp.concatenate(_shifted(x, self.kernel, self.stride), axis=-1)
             return patches @ kernel.astype(self.dtype) + bias
         wf = _fold_kernel(kernel, kh, kw, sw, w, depthwise=False).astype(self.dtype)
@@ -206,15 +205,15 @@ class LidarEncoder(nn.Module):
         return nn.LayerNorm(name="embed_norm")(x.astype(jnp.float32))
 
     def _convs(self, x: jax.Array, act: Callable, dt: jnp.dtype) -> jax.Array:
-        folded = self.cfg.conv_impl in ("folded", "hybrid")
+        # The standard convs' lowering; "hybrid" folds them, only "folded" folds the depthwise ones.
+        lowering = {"hybrid": "folded"}.get(self.cfg.conv_impl, self.cfg.conv_impl)
         folded_dw = self.cfg.conv_impl == "folded"
-        dense = self.cfg.conv_impl == "dense"
         for i, ((kernel, stride), ch) in enumerate(zip(CONV_LAYOUT, self.cfg.conv_channels, strict=True)):
             if i >= 2 and self.cfg.dsc:
                 x = DepthwiseConv(kernel, stride, dtype=dt, folded=folded_dw, name=f"dsc{i + 1}_depthwise")(x)
                 x = nn.Dense(ch, dtype=dt, name=f"dsc{i + 1}_pointwise")(x)
             else:
-                x = Conv(ch, kernel, stride, dtype=dt, folded=folded, dense=dense, name=f"conv{i + 1}")(x)
+                x = Conv(ch, kernel, stride, dtype=dt, lowering=lowering, name=f"conv{i + 1}")(x)
             x = act(x)
         return x.reshape(*x.shape[:-3], -1)
 

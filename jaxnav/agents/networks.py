@@ -139,7 +139,8 @@ def _fold_kernel(kernel: jax.Array, kh: int, kw: int, sw: int, w_in: int, depthw
 
 
 class Conv(nn.Module):
-    """Standard 2-D conv as one matmul over gathered patches."""
+    """Standard 2-D conv as one matmul: over gathered patches (shifted, folded) or of the whole
+    flattened grid with its Toeplitz matrix (dense)."""
 
     features: int
     kernel: tuple[int, int]

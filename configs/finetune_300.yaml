@@ -33,3 +33,4 @@ ppo:
   cost_limit: 0.03
   lambda_lr: 0.05
   lambda_init: 0.15
+  flat_optimizer: true        # as in paper.yaml: the same steps, 1.13x the env steps/s (one H200)

@@ -2,7 +2,8 @@
 # 100 -> 200 -> 300 obstacle curriculum. Default of `python -m jaxnav.train`. Sized for one H100.
 # With a curriculum the run length is the sum of the stages (total_env_steps is derived).
 # These are the settings of the shipped model (checkpoints/paper_full/README.md), trained for
-# all 433M env steps planned here (in two GPU calls: a 7.4-minute run and a warm resume).
+# all 433M env steps planned here (in two GPU calls: a 7.4-minute run and a warm resume), with
+# Adam per parameter leaf: `ppo.flat_optimizer`, set since, takes the same steps in fewer kernels.
 seed: 0
 chunk_iterations: 50
 env:
@@ -23,6 +24,7 @@ ppo:
   safe: true
   cost_limit: 0.03          # 0.02 bound from 200 obstacles on and cost success at 300; 0.05 never bound
   lambda_lr: 0.05
+  flat_optimizer: true      # 1.13x the env steps/s of per-leaf Adam on one H200, same steps (RESULTS.md)
 curriculum:
   - {num_obstacles: 100, env_steps: 60000000}
   - {num_obstacles: 200, env_steps: 60000000}

@@ -178,6 +178,28 @@ def test_checkpoints_are_packed_and_leaf_by_leaf_ones_still_restore(tmp_path, ti
     )
 
 
+def test_a_flat_optimizer_state_round_trips_and_the_other_layout_is_refused(tmp_path, tiny_cfg):
+    """configs/paper.yaml runs Adam on one raveled vector: its state must save, restore and warm
+    resume, and a run of the other layout must get a clear error, not a scrambled state."""
+    from jaxnav.train import build_program
+
+    flat_cfg = C.load("configs/smoke.yaml", [*TINY, "ppo.flat_optimizer=true"])
+    like = jax.jit(build_program(flat_cfg).init)(jax.random.key(1))
+    assert any(x.ndim == 1 and x.size > 10_000 for x in jax.tree.leaves(like.opt_state))  # one vector
+    moments = jax.tree.map(lambda x: x + jnp.arange(x.size, dtype=x.dtype).reshape(x.shape), like.opt_state)
+    state = like.replace(opt_state=moments)
+    mgr = checkpoint.manager(tmp_path / "flat")
+    checkpoint.save(mgr, 3, state, flat_cfg)
+    restored, saved_cfg = checkpoint.restore(mgr, like)
+    assert saved_cfg["ppo"]["flat_optimizer"] is True
+    assert leaves_equal(checkpoint._to_saveable(restored), checkpoint._to_saveable(state))
+    warm = checkpoint.restore_learner(mgr, like)
+    assert leaves_equal(warm.opt_state, state.opt_state)
+    per_leaf = jax.jit(build_program(tiny_cfg).init)(jax.random.key(1))
+    with pytest.raises(ConfigError, match=r"checkpoint 3 \(learner\) does not match"):
+        checkpoint.restore_learner(mgr, per_leaf)
+
+
 def test_load_policy_is_jittable_and_vmappable(tiny_cfg, one_chunk_run):
     assert (one_chunk_run / "learning_curves.png").stat().st_size > 10_000
     policy = checkpoint.load_policy(one_chunk_run)

@@ -182,11 +182,15 @@ def main() -> None:
     print_table([summary], list(summary))
     if unmatched:
         print("kernels without a source (most frequent):", unmatched.most_common(8))
-    if any(op.startswith("command_buffer") for op in unmatched):
+    graph_ns = sum(d for op, _, d in events if _instruction(op, sources).startswith("command_buffer"))
+    if graph_ns:
         # A CUDA graph's kernels carry the graph's name, not their HLO instruction's (session 35
         # on an H200: 94% of the kernel time). XLA_FLAGS=--xla_gpu_enable_command_buffer= turns
         # the graphs off, at the price of per-kernel launches in the timed wall-clock.
-        print("most kernels ran inside command buffers: rerun with XLA_FLAGS=--xla_gpu_enable_command_buffer=")
+        print(
+            f"{graph_ns / kernel_ns:.0%} of the kernel time ran inside command buffers, without a source:"
+            " for the split, rerun with XLA_FLAGS=--xla_gpu_enable_command_buffer="
+        )
     file_rows = sorted(
         (dict(file=f, phase=ph, ms=v * ms, share=v / kernel_ns) for (f, ph), v in by_file.items()),
         key=lambda r: -r["ms"],

@@ -185,7 +185,8 @@ def test_a_flat_optimizer_state_round_trips_and_the_other_layout_is_refused(tmp_
 
     flat_cfg = C.load("configs/smoke.yaml", [*TINY, "ppo.flat_optimizer=true"])
     like = jax.jit(build_program(flat_cfg).init)(jax.random.key(1))
-    assert any(x.ndim == 1 and x.size > 10_000 for x in jax.tree.leaves(like.opt_state))  # one vector
+    n_params = sum(x.size for x in jax.tree.leaves(like.params))
+    assert any(x.shape == (n_params,) for x in jax.tree.leaves(like.opt_state))  # moments: one vector
     moments = jax.tree.map(lambda x: x + jnp.arange(x.size, dtype=x.dtype).reshape(x.shape), like.opt_state)
     state = like.replace(opt_state=moments)
     mgr = checkpoint.manager(tmp_path / "flat")

@@ -157,6 +157,7 @@ def main() -> None:
     by_line: dict[tuple[str, str, str], list[float]] = collections.defaultdict(lambda: [0.0, 0, ""])
     by_file: dict[tuple[str, str], float] = collections.defaultdict(float)
     unmatched: collections.Counter = collections.Counter()
+    graph_ns = 0.0  # kernels inside a CUDA graph: named for the graph, so never matched
     if not events:
         raise SystemExit(f"no kernels found in the trace (lines: {lines_read})")
     for op, _, d in events:
@@ -164,6 +165,7 @@ def main() -> None:
         op_name, where = sources.get(op, ("?", "?"))
         if op not in sources:
             unmatched[op] += 1
+            graph_ns += d if op.startswith("command_buffer") else 0
         phase = "backward" if "transpose(" in op_name else "forward"
         row = by_line[(where, phase, scope(op_name))]
         row[0] += d
@@ -182,7 +184,6 @@ def main() -> None:
     print_table([summary], list(summary))
     if unmatched:
         print("kernels without a source (most frequent):", unmatched.most_common(8))
-    graph_ns = sum(d for op, _, d in events if _instruction(op, sources).startswith("command_buffer"))
     if graph_ns:
         # A CUDA graph's kernels carry the graph's name, not their HLO instruction's (session 35
         # on an H200: 94% of the kernel time). XLA_FLAGS=--xla_gpu_enable_command_buffer= turns

@@ -8,7 +8,7 @@ mkdir -p "$OUT"
 export JAX_COMPILATION_CACHE_DIR=${JAX_COMPILATION_CACHE_DIR:-/tmp/jaxnav_jit_cache}
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv
 t=$(date +%s)
-timeout 150 python -m benchmarks.vs_brax --config configs/ppo_dsc.yaml --iterations 3 --reps 3 --json "$OUT/vs_brax.json"
+timeout 150 python -m benchmarks.vs_brax --config configs/paper.yaml --iterations 3 --reps 3 --json "$OUT/vs_brax.json"
 echo "[bench] brax done after $(( $(date +%s) - t )) s"
 timeout 70 python -m benchmarks.env_throughput --num-envs ${ENVS:-4096 16384 65536} --variants env --steps 100 --json "$OUT/env.json"
 timeout 40 python -m benchmarks.env_throughput --num-envs 16384 --slots 1000 --variants env --steps 100 --json "$OUT/env_1000.json"

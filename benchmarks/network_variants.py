@@ -10,7 +10,8 @@ over azimuth patches with a kernel-built structured weight), `hybrid` / `hybrid-
 standard convs, shifted depthwise convs), `dense` / `dense-bf16` (each standard conv one matmul of
 the flattened grid with its Toeplitz matrix, depthwise as in `hybrid`), `flax-conv` (flax nn.Conv with
 feature_group_count for the depthwise layers),
-`mlp` (an MLP of about the same parameter count: the ceiling).
+`mlp` (an MLP of about the same parameter count: the ceiling). A conv variant may end in
+`:f32` or `:matmul`, the encoder's `network.bias_grad` (e.g. `hybrid-bf16:matmul`).
 """
 
 from __future__ import annotations
@@ -71,9 +72,10 @@ def make(variant: str):
         networks.LidarEncoder = FlaxConvEncoder  # ActorCritic looks the encoder up at call time
         net = ActorCritic(NetworkConfig())
         return _Patched(net, original)
+    variant, _, bias_grad = variant.partition(":")
     dtype = "bfloat16" if variant.endswith("bf16") else "float32"
     impl = variant.removesuffix("-bf16")
-    return ActorCritic(NetworkConfig(compute_dtype=dtype, conv_impl=impl))
+    return ActorCritic(NetworkConfig(compute_dtype=dtype, conv_impl=impl, bias_grad=bias_grad or "autodiff"))
 
 
 class _Patched:

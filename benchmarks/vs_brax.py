@@ -1,8 +1,11 @@
 """jaxnav's trainer beside brax's PPO on the same NavEnv, card, env count and batch shape.
 
-    python -m benchmarks.vs_brax --config configs/ppo_dsc.yaml                  # GPU
+    python -m benchmarks.vs_brax                                                # GPU
     python -m benchmarks.vs_brax --config configs/smoke.yaml --iterations 2     # CPU smoke
 
+The default config is the paper's (`configs/paper.yaml`: its bfloat16 `hybrid` encoder and flat
+Adam, the settings jaxnav trains with); `configs/ppo_dsc.yaml`, the Table I ablation row, keeps
+the float32 `folded` encoder and per-leaf Adam and so measures a slower jaxnav (session 36).
 Both run PPO without the cost term: `num_envs` envs, `unroll_length` steps per env per
 iteration, `num_minibatches` minibatches and `update_epochs` epochs, from the same config.
 brax (`brax.training.agents.ppo.train`, its own vmap/auto-reset/episode wrappers, evals
@@ -96,7 +99,7 @@ def brax_sps(cfg: config_lib.TrainConfig, iterations: int, epochs: int, hidden: 
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--config", default="configs/ppo_dsc.yaml")
+    p.add_argument("--config", default="configs/paper.yaml")
     p.add_argument("--iterations", type=int, default=5, help="iterations per timed call / brax epoch")
     p.add_argument("--reps", type=int, default=3, help="timed repetitions (brax: epochs after the first)")
     p.add_argument("--brax-hidden", type=int, nargs="+", default=[256, 128, 64])

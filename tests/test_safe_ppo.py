@@ -172,6 +172,60 @@ def test_conv_lowerings_compute_the_same_function_with_the_same_params(dsc, impl
         np.testing.assert_allclose(b, a, rtol=1e-4, atol=1e-5)
 
 
+def test_encoder_dense_is_flax_dense_with_the_same_params():
+    """The encoder's own `Dense` (for `bias_grad`) initialises and computes as `nn.Dense`."""
+    import flax.linen as nn
+
+    from jaxnav.agents.networks import Dense
+
+    x = jax.random.normal(jax.random.key(0), (5, 3, 24))
+    for dt in (jnp.float32, jnp.bfloat16):
+        ours, theirs = Dense(7, dtype=dt), nn.Dense(7, dtype=dt)
+        p, q = ours.init(jax.random.key(1), x), theirs.init(jax.random.key(1), x)
+        for a, b in zip(jax.tree.leaves(p), jax.tree.leaves(q), strict=True):
+            np.testing.assert_array_equal(a, b)
+        np.testing.assert_array_equal(ours.apply(p, x), theirs.apply(q, x))
+
+
+@pytest.mark.parametrize("n", [37, 64])
+def test_bias_sums_of_the_backward_match_numpy(n):
+    """`_sum_to_last`'s two ways sum a cotangent over all but its last axis (n not a multiple of
+    the 16 partial sums included), in float32 for a bfloat16 input."""
+    from jaxnav.agents.networks import _sum_to_last
+
+    g = jax.random.normal(jax.random.key(2), (n, 3, 2, 5))
+    want = np.asarray(g, np.float64).sum(axis=(0, 1, 2))
+    for how in ("f32", "matmul"):
+        np.testing.assert_allclose(_sum_to_last(g, how), want, rtol=1e-5, atol=1e-5)
+        got = _sum_to_last(g.astype(jnp.bfloat16), how)
+        assert got.dtype == jnp.float32
+        ref = np.asarray(g.astype(jnp.bfloat16), np.float64).sum(axis=(0, 1, 2))
+        np.testing.assert_allclose(got, ref, rtol=1e-5, atol=1e-4)
+
+
+@pytest.mark.parametrize("how", ["f32", "matmul"])
+def test_bias_grad_variants_give_the_same_function_and_gradient(how):
+    """`network.bias_grad` changes only how the backward sums the encoder's bias gradients: the
+    paper network's outputs are identical and its gradients agree with jax's own."""
+    from jaxnav.agents.networks import ActorCritic
+
+    base, other = (ActorCritic(NetworkConfig(conv_impl="hybrid", bias_grad=h)) for h in ("autodiff", how))
+    obs = jax.random.uniform(jax.random.key(1), (16, 157))
+    params = base.init(jax.random.key(0), obs)["params"]
+    assert jax.tree.structure(params) == jax.tree.structure(other.init(jax.random.key(0), obs)["params"])
+
+    def out(net, p):
+        dist, v, c = net.apply({"params": p}, obs)
+        return dist.alpha.sum() + (v * obs[:, 20]).sum() + (c * obs[:, 40]).sum()
+
+    np.testing.assert_array_equal(out(other, params), out(base, params))
+    ga, gb = (jax.jit(jax.grad(lambda p, n=n: out(n, p)))(params) for n in (base, other))
+    enc = ga["encoder"]
+    assert all(float(jnp.abs(enc[k]["bias"]).max()) > 0 for k in ("conv1", "conv2", "dsc3_depthwise", "embed"))
+    for a, b in zip(jax.tree.leaves(ga), jax.tree.leaves(gb), strict=True):
+        np.testing.assert_allclose(b, a, rtol=1e-4, atol=1e-6)
+
+
 TWO_DEVICES = textwrap.dedent(
     """
     import jax, numpy as np

@@ -23,6 +23,7 @@ Default layer sizes and their parameter counts (`python -m jaxnav.train --summar
 from __future__ import annotations
 
 import dataclasses
+import functools
 from collections.abc import Callable
 
 import flax.linen as nn
@@ -61,6 +62,12 @@ class NetworkConfig:
     # comparing trainers with brax's MLP PPO (benchmarks/vs_brax.py).
     encoder: str = param("conv", choices=("conv", "mlp"))
     mlp_hidden: int = param(336, lo=1, hi=8192, doc="hidden width of the mlp encoder")
+    # How the backward pass sums the encoder's bias gradients over the batch (same parameters,
+    # same function; see `add_bias`). "autodiff" is jax's own (a reduction in the compute dtype);
+    # "f32" the same reduction accumulated in float32; "matmul" a product with a block of ones on
+    # the tensor cores. A GPU A/B candidate: the bias-gradient reductions were about a quarter of
+    # an iteration's kernel time on one H200 (benchmarks/RESULTS.md, session 36).
+    bias_grad: str = param("autodiff", choices=("autodiff", "f32", "matmul"))
 
     def __post_init__(self) -> None:
         validate(self)
@@ -69,6 +76,46 @@ class NetworkConfig:
 # (kernel (az, el), stride (az, el)) per conv layer.
 CONV_LAYOUT = (((5, 3), (2, 1)), ((5, 3), (2, 1)), ((5, 3), (1, 2)), ((3, 3), (3, 2)))
 ACTIVATIONS: dict[str, Callable] = {"elu": nn.elu, "relu": nn.relu, "tanh": nn.tanh, "silu": nn.silu}
+
+
+_ONES_ROWS = 16  # partial sums per product: a one-row product would be rewritten into a reduction
+
+
+def _sum_to_last(g: jax.Array, how: str) -> jax.Array:
+    """Sum of g over all axes but the last, in float32 ("f32": a reduction; "matmul": a block
+    of ones times g over the leading axis on the tensor cores, then a small reduction)."""
+    c = g.shape[-1]
+    if how == "f32":
+        return jnp.sum(g.reshape(-1, c), axis=0, dtype=jnp.float32)
+    n = g.shape[0]
+    rows = -(-n // _ONES_ROWS)
+    # Row i of the block sums the leading entries [i * rows, (i + 1) * rows): partial sums, no
+    # repeated work; their total is the sum.
+    block = (jnp.arange(n) // rows == jnp.arange(_ONES_ROWS)[:, None]).astype(g.dtype)
+    partial = jnp.dot(block, g.reshape(n, -1), preferred_element_type=jnp.float32)
+    return partial.reshape(-1, c).sum(axis=0)
+
+
+@functools.partial(jax.custom_vjp, nondiff_argnums=(2,))
+def _add_bias_custom(y: jax.Array, bias: jax.Array, how: str) -> jax.Array:
+    return y + bias.astype(y.dtype)
+
+
+def _add_bias_fwd(y, bias, how):
+    return y + bias.astype(y.dtype), bias  # the bias only for its dtype
+
+
+def _add_bias_bwd(how, bias, g):
+    return g, _sum_to_last(g, how).astype(bias.dtype)
+
+
+_add_bias_custom.defvjp(_add_bias_fwd, _add_bias_bwd)
+
+
+def add_bias(y: jax.Array, bias: jax.Array, how: str = "autodiff") -> jax.Array:
+    """y + bias (over y's last axis, in y's dtype); `how` picks the backward's bias sum
+    (`NetworkConfig.bias_grad`)."""
+    return y + bias.astype(y.dtype) if how == "autodiff" else _add_bias_custom(y, bias, how)
 
 
 def _shifted(x: jax.Array, kernel: tuple[int, int], stride: tuple[int, int]) -> list[jax.Array]:
@@ -147,23 +194,25 @@ class Conv(nn.Module):
     stride: tuple[int, int]
     dtype: jnp.dtype = jnp.float32
     lowering: str = "shifted"  # "shifted", "folded" or "dense"
+    bias_grad: str = "autodiff"
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
         (kh, kw), (sh, sw) = self.kernel, self.stride
         b, h, w, c = x.shape
         kernel = self.param("kernel", nn.initializers.lecun_normal(), (kh * kw * c, self.features))
-        bias = self.param("bias", nn.initializers.zeros, (self.features,)).astype(self.dtype)
+        bias = self.param("bias", nn.initializers.zeros, (self.features,))
         x = x.astype(self.dtype)
         if self.lowering == "dense":
             y = x.reshape(b, -1) @ _toeplitz_kernel(kernel, kh, kw, self.stride, h, w).astype(self.dtype)
-            return y.reshape(b, -(-h // sh), -(-w // sw), self.features) + bias
-        if self.lowering == "shifted":
-            patches = jnp.concatenate(_shifted(x, self.kernel, self.stride), axis=-1)
-            return patches @ kernel.astype(self.dtype) + bias
-        wf = _fold_kernel(kernel, kh, kw, sw, w, depthwise=False).astype(self.dtype)
-        y = _az_patches(x.reshape(b, h, w * c), kh, sh) @ wf
-        return y.reshape(b, y.shape[1], -1, self.features) + bias
+            y = y.reshape(b, -(-h // sh), -(-w // sw), self.features)
+        elif self.lowering == "shifted":
+            y = jnp.concatenate(_shifted(x, self.kernel, self.stride), axis=-1) @ kernel.astype(self.dtype)
+        else:
+            wf = _fold_kernel(kernel, kh, kw, sw, w, depthwise=False).astype(self.dtype)
+            y = _az_patches(x.reshape(b, h, w * c), kh, sh) @ wf
+            y = y.reshape(b, y.shape[1], -1, self.features)
+        return add_bias(y, bias, self.bias_grad)
 
 
 class DepthwiseConv(nn.Module):
@@ -173,6 +222,7 @@ class DepthwiseConv(nn.Module):
     stride: tuple[int, int]
     dtype: jnp.dtype = jnp.float32
     folded: bool = False
+    bias_grad: str = "autodiff"
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
@@ -180,12 +230,29 @@ class DepthwiseConv(nn.Module):
         taps = kh * kw
         bsz, h, wd, c = x.shape
         w = self.param("kernel", nn.initializers.normal(np.sqrt(1.0 / taps)), (taps, c)).astype(self.dtype)
-        b = self.param("bias", nn.initializers.zeros, (c,)).astype(self.dtype)
+        b = self.param("bias", nn.initializers.zeros, (c,))
         x = x.astype(self.dtype)
         if self.folded:
             y = _az_patches(x.reshape(bsz, h, wd * c), kh, sh) @ _fold_kernel(w, kh, kw, sw, wd, depthwise=True)
-            return y.reshape(bsz, y.shape[1], -1, c) + b
-        return sum(v * w[t] for t, v in enumerate(_shifted(x, self.kernel, self.stride))) + b
+            y = y.reshape(bsz, y.shape[1], -1, c)
+        else:
+            y = sum(v * w[t] for t, v in enumerate(_shifted(x, self.kernel, self.stride)))
+        return add_bias(y, b, self.bias_grad)
+
+
+class Dense(nn.Module):
+    """`nn.Dense` (same parameters, names and initialisation) with `add_bias`'s backward."""
+
+    features: int
+    dtype: jnp.dtype = jnp.float32
+    bias_grad: str = "autodiff"
+
+    @nn.compact
+    def __call__(self, x: jax.Array) -> jax.Array:
+        kernel = self.param("kernel", nn.initializers.lecun_normal(), (x.shape[-1], self.features))
+        bias = self.param("bias", nn.initializers.zeros, (self.features,))
+        y = jax.lax.dot_general(x.astype(self.dtype), kernel.astype(self.dtype), (((x.ndim - 1,), (0,)), ((), ())))
+        return add_bias(y, bias, self.bias_grad)
 
 
 class LidarEncoder(nn.Module):
@@ -198,23 +265,25 @@ class LidarEncoder(nn.Module):
     def __call__(self, scan: jax.Array) -> jax.Array:
         act = ACTIVATIONS[self.cfg.activation]
         dt = jnp.dtype(self.cfg.compute_dtype)
+        dense = functools.partial(Dense, dtype=dt, bias_grad=self.cfg.bias_grad)
         if self.cfg.encoder == "mlp":
-            x = act(nn.Dense(self.cfg.mlp_hidden, dtype=dt, name="hidden")(scan.reshape(*scan.shape[:-2], -1)))
+            x = act(dense(self.cfg.mlp_hidden, name="hidden")(scan.reshape(*scan.shape[:-2], -1)))
         else:
             x = self._convs(scan[..., None].astype(dt), act, dt)
-        x = nn.Dense(self.cfg.embed_dim, dtype=dt, name="embed")(x)
+        x = dense(self.cfg.embed_dim, name="embed")(x)
         return nn.LayerNorm(name="embed_norm")(x.astype(jnp.float32))
 
     def _convs(self, x: jax.Array, act: Callable, dt: jnp.dtype) -> jax.Array:
         # The standard convs' lowering; "hybrid" folds them, only "folded" folds the depthwise ones.
         lowering = {"hybrid": "folded"}.get(self.cfg.conv_impl, self.cfg.conv_impl)
         folded_dw = self.cfg.conv_impl == "folded"
+        bg = self.cfg.bias_grad
         for i, ((kernel, stride), ch) in enumerate(zip(CONV_LAYOUT, self.cfg.conv_channels, strict=True)):
             if i >= 2 and self.cfg.dsc:
-                x = DepthwiseConv(kernel, stride, dtype=dt, folded=folded_dw, name=f"dsc{i + 1}_depthwise")(x)
-                x = nn.Dense(ch, dtype=dt, name=f"dsc{i + 1}_pointwise")(x)
+                x = DepthwiseConv(kernel, stride, dt, folded_dw, bg, name=f"dsc{i + 1}_depthwise")(x)
+                x = Dense(ch, dtype=dt, bias_grad=bg, name=f"dsc{i + 1}_pointwise")(x)
             else:
-                x = Conv(ch, kernel, stride, dtype=dt, lowering=lowering, name=f"conv{i + 1}")(x)
+                x = Conv(ch, kernel, stride, dtype=dt, lowering=lowering, bias_grad=bg, name=f"conv{i + 1}")(x)
             x = act(x)
         return x.reshape(*x.shape[:-3], -1)
 

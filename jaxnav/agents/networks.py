@@ -65,8 +65,8 @@ class NetworkConfig:
     # How the backward pass sums the encoder's bias gradients over the batch (same parameters,
     # same function; see `add_bias`). "autodiff" is jax's own (a reduction in the compute dtype);
     # "f32" the same reduction accumulated in float32; "matmul" a product with a block of ones on
-    # the tensor cores. A GPU A/B candidate: the bias-gradient reductions were about a quarter of
-    # an iteration's kernel time on one H200 (benchmarks/RESULTS.md, session 36).
+    # the tensor cores. A GPU A/B candidate: the backward's reductions (bias and depthwise-tap
+    # gradients) were 28% of an iteration's kernel time on one H200 (benchmarks/RESULTS.md).
     bias_grad: str = param("autodiff", choices=("autodiff", "f32", "matmul"))
 
     def __post_init__(self) -> None:
@@ -280,7 +280,8 @@ class LidarEncoder(nn.Module):
         bg = self.cfg.bias_grad
         for i, ((kernel, stride), ch) in enumerate(zip(CONV_LAYOUT, self.cfg.conv_channels, strict=True)):
             if i >= 2 and self.cfg.dsc:
-                x = DepthwiseConv(kernel, stride, dt, folded_dw, bg, name=f"dsc{i + 1}_depthwise")(x)
+                name = f"dsc{i + 1}_depthwise"
+                x = DepthwiseConv(kernel, stride, dtype=dt, folded=folded_dw, bias_grad=bg, name=name)(x)
                 x = Dense(ch, dtype=dt, bias_grad=bg, name=f"dsc{i + 1}_pointwise")(x)
             else:
                 x = Conv(ch, kernel, stride, dtype=dt, lowering=lowering, bias_grad=bg, name=f"conv{i + 1}")(x)

@@ -6,7 +6,9 @@
 Traces one call of `--iterations` full iterations (after a warm-up) with `jax.profiler`, reads
 the trace back with `jax.profiler.ProfileData` and charges every kernel to the jaxnav source
 line its HLO instruction came from (the `metadata` of the compiled module's instructions),
-split into forward and backward (`transpose(...)` in the op name). Also reports how many
+split into forward and backward (`transpose(...)` in the op name), and to the parts of an
+iteration #5 asks for (`part`: the update's network, the rollout's, MJX physics, LiDAR, ...).
+Also reports how many
 kernels an iteration launches and how much of the wall-clock the device is busy: a program of
 many tiny kernels is bound by launches and gaps, not by FLOPs or bytes.
 """
@@ -47,13 +49,15 @@ def _table(hlo_text: str, title: str) -> dict[int, str]:
     return rows
 
 
-def hlo_sources(hlo_text: str) -> dict[str, tuple[str, str]]:
-    """Instruction name -> (op_name, 'file.py:line' of the innermost frame) of a compiled module."""
-    files = {k: os.path.basename(v.strip('"')) for k, v in _table(hlo_text, "FileNames").items()}
+def hlo_sources(hlo_text: str) -> dict[str, tuple[str, str, str]]:
+    """Instruction name -> (op_name, 'file.py:line' of the innermost frame, that file's full
+    path) of a compiled module."""
+    paths = {k: v.strip('"') for k, v in _table(hlo_text, "FileNames").items()}
     locs = {}
     for k, v in _table(hlo_text, "FileLocations").items():
         f = dict(re.findall(r"(\w+)=(\d+)", v))
-        locs[k] = f"{files.get(int(f.get('file_name_id', -1)), '?')}:{f.get('line', '?')}"
+        path = paths.get(int(f.get("file_name_id", -1)), "?")
+        locs[k] = (f"{os.path.basename(path)}:{f.get('line', '?')}", path)
     frames = {
         k: int(dict(re.findall(r"(\w+)=(\d+)", v)).get("file_location_id", -1))
         for k, v in _table(hlo_text, "StackFrames").items()
@@ -62,9 +66,30 @@ def hlo_sources(hlo_text: str) -> dict[str, tuple[str, str]]:
     for name, meta in _INSTR.findall(hlo_text):
         op = _OP_NAME.search(meta)
         fid = _FRAME_ID.search(meta)
-        where = locs.get(frames.get(int(fid.group(1)), -1), "?:?") if fid else "?:?"
-        out[name] = (op.group(1) if op else "?", where)
+        where, path = locs.get(frames.get(int(fid.group(1)), -1), ("?:?", "?")) if fid else ("?:?", "?")
+        out[name] = (op.group(1) if op else "?", where, path)
     return out
+
+
+def part(path: str, op_name: str) -> str:
+    """The part of a training iteration a kernel belongs to, from its source file and op name
+    (the network's ops are scoped by the `ActorCritic` module; its gradient pass by `jvp(`)."""
+    path = path.replace(os.sep, "/")
+    if "ActorCritic" in op_name:
+        return "update: network forward + backward" if "jvp(" in op_name else "rollout: network forward"
+    if "/mjx/" in path:
+        return "env: MJX physics"
+    if path.endswith("jaxnav/sim/lidar.py"):
+        return "env: LiDAR"
+    if "/jaxnav/sim/" in path or path.endswith(("jaxnav/env.py", "jaxnav/vec_env.py")):
+        return "env: step, reset, controller, forest"
+    if path.endswith("jaxnav/agents/distributions.py"):
+        return "Beta sampling and log-densities"
+    if "/optax/" in path:
+        return "optimizer (optax)"
+    if "/jaxnav/" in path:
+        return "PPO bookkeeping (GAE, shuffles, losses)"
+    return "other library code" if path != "?" else "no source line"
 
 
 _PLUMBING = re.compile(r"^(jit\(<lambda>\)|while|body|closed_call|cond|branch_\d+_fun|vmap\(\))$")
@@ -156,13 +181,14 @@ def main() -> None:
     kernel_ns = sum(d for _, _, d in events)
     by_line: dict[tuple[str, str, str], list[float]] = collections.defaultdict(lambda: [0.0, 0, ""])
     by_file: dict[tuple[str, str], float] = collections.defaultdict(float)
+    by_part: dict[str, float] = collections.defaultdict(float)
     unmatched: collections.Counter = collections.Counter()
     graph_ns = 0.0  # kernels inside a CUDA graph: named for the graph, so never matched
     if not events:
         raise SystemExit(f"no kernels found in the trace (lines: {lines_read})")
     for op, _, d in events:
         op = _instruction(op, sources)
-        op_name, where = sources.get(op, ("?", "?"))
+        op_name, where, path = sources.get(op, ("?", "?", "?"))
         if op not in sources:
             unmatched[op] += 1
             graph_ns += d if op.startswith("command_buffer") else 0
@@ -172,6 +198,7 @@ def main() -> None:
         row[1] += 1
         row[2] = row[2] or op_name
         by_file[(where.split(":")[0], phase)] += d
+        by_part[part(path, op_name)] += d
     ms = 1e-6 / n_it  # ns over the traced call -> ms per iteration
     summary = dict(
         wall_ms_per_iteration=1e3 * wall / n_it,
@@ -196,6 +223,11 @@ def main() -> None:
         (dict(file=f, phase=ph, ms=v * ms, share=v / kernel_ns) for (f, ph), v in by_file.items()),
         key=lambda r: -r["ms"],
     )
+    part_rows = sorted(
+        (dict(part=k, ms=v * ms, share=v / kernel_ns) for k, v in by_part.items()), key=lambda r: -r["ms"]
+    )
+    print("\nkernel time per iteration by part")
+    print_table(part_rows, ["part", "ms", "share"])
     print("\nkernel time per iteration by source file")
     print_table(file_rows, ["file", "phase", "ms", "share"])
     line_rows = sorted(
@@ -213,6 +245,7 @@ def main() -> None:
         overrides=args.overrides,
         iterations=n_it,
         summary=summary,
+        by_part=part_rows,
         by_file=file_rows,
         by_line=line_rows,
     )

@@ -5,7 +5,7 @@ import tempfile
 import jax
 import jax.numpy as jnp
 
-from benchmarks.profile_kernels import busy_ns, hlo_sources, kernel_events, scope
+from benchmarks.profile_kernels import busy_ns, hlo_sources, kernel_events, part, scope
 
 
 def _work(x):
@@ -18,7 +18,8 @@ def test_traced_kernels_are_charged_to_the_lines_that_made_them():
     compiled = jax.jit(_work).lower(x).compile()
     sources = hlo_sources(compiled.as_text())
     here = f"test_profile_kernels.py:{_work.__code__.co_firstlineno + 1}"
-    assert here in {where for _, where in sources.values()}
+    assert here in {where for _, where, _ in sources.values()}
+    assert any(path.endswith("tests/test_profile_kernels.py") for _, _, path in sources.values())
     jax.block_until_ready(compiled(x))
     trace_dir = tempfile.mkdtemp()
     jax.profiler.start_trace(trace_dir)
@@ -39,3 +40,22 @@ def test_busy_time_counts_overlapping_kernels_once():
 def test_scope_drops_loop_plumbing_and_the_primitive():
     name = "jit(<lambda>)/while/body/closed_call/transpose(jvp(ActorCritic))/encoder/conv2/dot_general"
     assert scope(name) == "transpose(jvp(ActorCritic))/encoder/conv2"
+
+
+def test_kernels_are_sorted_into_the_parts_of_an_iteration():
+    loop = "jit(<lambda>)/while/body/eval_jaxpr"
+    enc = f"{loop}/jvp(ActorCritic)/encoder/encoder._convs/conv2/dot_general"
+    assert part("/x/jaxnav/agents/networks.py", enc) == "update: network forward + backward"
+    bwd = f"{loop}/transpose(jvp(ActorCritic))/trunk0/transpose"
+    assert part("/site/flax/linen/linear.py", bwd) == "update: network forward + backward"
+    assert part("/x/jaxnav/agents/networks.py", f"{loop}/ActorCritic/encoder/conv1/add") == "rollout: network forward"
+    assert part("/site/mujoco/mjx/_src/smooth.py", f"{loop}/step/euler/cholesky") == "env: MJX physics"
+    assert part("/x/jaxnav/sim/lidar.py", f"{loop}/vmap()/lt") == "env: LiDAR"
+    assert part("/x/jaxnav/sim/math.py", f"{loop}/vmap()/mul") == "env: step, reset, controller, forest"
+    assert part("/x/jaxnav/vec_env.py", f"{loop}/cond/scatter") == "env: step, reset, controller, forest"
+    assert part("/x/jaxnav/agents/distributions.py", f"{loop}/jit(_beta)/add") == "Beta sampling and log-densities"
+    assert part("/site/optax/_src/update.py", f"{loop}/add") == "optimizer (optax)"
+    ppo = part("/x/jaxnav/agents/safe_ppo.py", f"{loop}/jit(_shuffle)/gather")
+    assert ppo == "PPO bookkeeping (GAE, shuffles, losses)"
+    assert part("/site/jax/_src/random.py", f"{loop}/threefry") == "other library code"
+    assert part("?", "?") == "no source line"

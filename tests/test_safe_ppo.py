@@ -187,7 +187,7 @@ def test_encoder_dense_is_flax_dense_with_the_same_params():
         np.testing.assert_array_equal(ours.apply(p, x), theirs.apply(q, x))
 
 
-@pytest.mark.parametrize("n", [37, 64])
+@pytest.mark.parametrize("n", [1, 37, 64])
 def test_bias_sums_of_the_backward_match_numpy(n):
     """`_sum_to_last`'s two ways sum a cotangent over all but its last axis (n not a multiple of
     the 16 partial sums included), in float32 for a bfloat16 input."""
@@ -201,6 +201,7 @@ def test_bias_sums_of_the_backward_match_numpy(n):
         assert got.dtype == jnp.float32
         ref = np.asarray(g.astype(jnp.bfloat16), np.float64).sum(axis=(0, 1, 2))
         np.testing.assert_allclose(got, ref, rtol=1e-5, atol=1e-4)
+        np.testing.assert_allclose(_sum_to_last(g[0, 0, 0], how), g[0, 0, 0])  # unbatched
 
 
 @pytest.mark.parametrize("how", ["f32", "matmul"])
@@ -210,7 +211,7 @@ def test_bias_grad_variants_give_the_same_function_and_gradient(how):
     from jaxnav.agents.networks import ActorCritic
 
     base, other = (ActorCritic(NetworkConfig(conv_impl="hybrid", bias_grad=h)) for h in ("autodiff", how))
-    obs = jax.random.uniform(jax.random.key(1), (16, 157))
+    obs = jax.random.uniform(jax.random.key(1), (37, 157))  # not a multiple of the 16 partial sums
     params = base.init(jax.random.key(0), obs)["params"]
     assert jax.tree.structure(params) == jax.tree.structure(other.init(jax.random.key(0), obs)["params"])
 

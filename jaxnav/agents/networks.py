@@ -65,8 +65,8 @@ class NetworkConfig:
     # How the backward pass sums the encoder's bias gradients over the batch (same parameters,
     # same function; see `add_bias`). "autodiff" is jax's own (a reduction in the compute dtype);
     # "f32" the same reduction accumulated in float32; "matmul" a product with a block of ones on
-    # the tensor cores. A GPU A/B candidate: the backward's reductions (bias and depthwise-tap
-    # gradients) were 28% of an iteration's kernel time on one H200 (benchmarks/RESULTS.md).
+    # the tensor cores. A GPU A/B candidate: the encoder's bias and depthwise-tap gradient sums
+    # were 26% of an iteration's kernel time on one H200 (benchmarks/RESULTS.md, session 36).
     bias_grad: str = param("autodiff", choices=("autodiff", "f32", "matmul"))
 
     def __post_init__(self) -> None:
@@ -85,14 +85,16 @@ def _sum_to_last(g: jax.Array, how: str) -> jax.Array:
     """Sum of g over all axes but the last, in float32 ("f32": a reduction; "matmul": a block
     of ones times g over the leading axis on the tensor cores, then a small reduction)."""
     c = g.shape[-1]
-    if how == "f32":
+    if how == "f32" or g.ndim < 2:  # an unbatched cotangent is its own sum
         return jnp.sum(g.reshape(-1, c), axis=0, dtype=jnp.float32)
     n = g.shape[0]
     rows = -(-n // _ONES_ROWS)
     # Row i of the block sums the leading entries [i * rows, (i + 1) * rows): partial sums, no
     # repeated work; their total is the sum.
     block = (jnp.arange(n) // rows == jnp.arange(_ONES_ROWS)[:, None]).astype(g.dtype)
-    partial = jnp.dot(block, g.reshape(n, -1), preferred_element_type=jnp.float32)
+    # HIGHEST: a float32 product may otherwise run in TF32 on a GPU; bfloat16 is exact either way.
+    precision = jax.lax.Precision.HIGHEST if g.dtype == jnp.float32 else None
+    partial = jnp.dot(block, g.reshape(n, -1), precision=precision, preferred_element_type=jnp.float32)
     return partial.reshape(-1, c).sum(axis=0)
 
 

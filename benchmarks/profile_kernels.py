@@ -8,9 +8,8 @@ the trace back with `jax.profiler.ProfileData` and charges every kernel to the j
 line its HLO instruction came from (the `metadata` of the compiled module's instructions),
 split into forward and backward (`transpose(...)` in the op name), and to the parts of an
 iteration #5 asks for (`part`: the update's network, the rollout's, MJX physics, LiDAR, ...).
-Also reports how many
-kernels an iteration launches and how much of the wall-clock the device is busy: a program of
-many tiny kernels is bound by launches and gaps, not by FLOPs or bytes.
+Also reports how many kernels an iteration launches and how much of the wall-clock the device
+is busy: a program of many tiny kernels is bound by launches and gaps, not by FLOPs or bytes.
 """
 
 from __future__ import annotations

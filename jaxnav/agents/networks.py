@@ -98,13 +98,17 @@ def _sum_to_last(g: jax.Array, how: str) -> jax.Array:
     return partial.reshape(-1, c).sum(axis=0)
 
 
-@functools.partial(jax.custom_vjp, nondiff_argnums=(2,))
-def _add_bias_custom(y: jax.Array, bias: jax.Array, how: str) -> jax.Array:
+def _plus(y: jax.Array, bias: jax.Array) -> jax.Array:
     return y + bias.astype(y.dtype)
 
 
+@functools.partial(jax.custom_vjp, nondiff_argnums=(2,))
+def _add_bias_custom(y: jax.Array, bias: jax.Array, how: str) -> jax.Array:
+    return _plus(y, bias)
+
+
 def _add_bias_fwd(y, bias, how):
-    return y + bias.astype(y.dtype), bias  # the bias only for its dtype
+    return _plus(y, bias), bias  # the bias only for its dtype
 
 
 def _add_bias_bwd(how, bias, g):
@@ -117,7 +121,7 @@ _add_bias_custom.defvjp(_add_bias_fwd, _add_bias_bwd)
 def add_bias(y: jax.Array, bias: jax.Array, how: str = "autodiff") -> jax.Array:
     """y + bias (over y's last axis, in y's dtype); `how` picks the backward's bias sum
     (`NetworkConfig.bias_grad`)."""
-    return y + bias.astype(y.dtype) if how == "autodiff" else _add_bias_custom(y, bias, how)
+    return _plus(y, bias) if how == "autodiff" else _add_bias_custom(y, bias, how)
 
 
 def _shifted(x: jax.Array, kernel: tuple[int, int], stride: tuple[int, int]) -> list[jax.Array]:

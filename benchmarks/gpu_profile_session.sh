@@ -11,6 +11,7 @@
 #    kernels lose their sources), to set beside session 36's prof_paper_nocmdbuf.json;
 # 4. (not with QUICK=1) per-leaf Adam (ppo.flat_optimizer=false, no H100 figure yet) and the env
 #    alone at 16,384 envs (#5's 10M target).
+# Ran with QUICK=1 in session 37 (one H200, 325 s): matmul trained at 0.96x, so the default stays.
 # QUICK=1: parts 1-3 (the timeouts add up to 580 s; the runs took about 60 s each in session 36,
 # so about 7 min). All parts: 745 s of timeouts, more than one
 # device command may take (600 s): run it only with time to spare.

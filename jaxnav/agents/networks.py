@@ -65,8 +65,9 @@ class NetworkConfig:
     # How the backward pass sums the encoder's bias gradients over the batch (same parameters,
     # same function; see `add_bias`). "autodiff" is jax's own (a reduction in the compute dtype);
     # "f32" the same reduction accumulated in float32; "matmul" a product with a block of ones on
-    # the tensor cores. A GPU A/B candidate: the encoder's bias and depthwise-tap gradient sums
-    # were 26% of an iteration's kernel time on one H200 (benchmarks/RESULTS.md, session 36).
+    # the tensor cores. Tried because the encoder's bias and tap gradient sums were 26% of an
+    # iteration's kernel time on one H200; "matmul" trained at 0.96x there, "f32" ran the update
+    # at 1.00x, so the default stays (benchmarks/RESULTS.md, sessions 36-37).
     bias_grad: str = param("autodiff", choices=("autodiff", "f32", "matmul"))
 
     def __post_init__(self) -> None:

@@ -11,7 +11,8 @@ standard convs, shifted depthwise convs), `dense` / `dense-bf16` (each standard 
 the flattened grid with its Toeplitz matrix, depthwise as in `hybrid`), `flax-conv` (flax nn.Conv with
 feature_group_count for the depthwise layers),
 `mlp` (an MLP of about the same parameter count: the ceiling). A conv variant may end in
-`:f32` or `:matmul`, the encoder's `network.bias_grad` (e.g. `hybrid-bf16:matmul`).
+`:f32` or `:matmul`, the encoder's `network.bias_grad` (e.g. `hybrid-bf16:matmul`), and in
+`:hwcn`, the batch-last `network.layout` (e.g. `hybrid-bf16:hwcn`).
 """
 
 from __future__ import annotations
@@ -72,10 +73,15 @@ def make(variant: str):
         networks.LidarEncoder = FlaxConvEncoder  # ActorCritic looks the encoder up at call time
         net = ActorCritic(NetworkConfig())
         return _Patched(net, original)
-    variant, _, bias_grad = variant.partition(":")
+    variant, *options = variant.split(":")
     dtype = "bfloat16" if variant.endswith("bf16") else "float32"
     impl = variant.removesuffix("-bf16")
-    return ActorCritic(NetworkConfig(compute_dtype=dtype, conv_impl=impl, bias_grad=bias_grad or "autodiff"))
+    layouts = [o for o in options if o in ("nhwc", "hwcn")]
+    bias_grad = [o for o in options if o not in layouts]
+    cfg = NetworkConfig(
+        compute_dtype=dtype, conv_impl=impl, bias_grad=(bias_grad or ["autodiff"])[0], layout=(layouts or ["nhwc"])[0]
+    )
+    return ActorCritic(cfg)
 
 
 class _Patched:

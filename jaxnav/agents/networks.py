@@ -30,9 +30,10 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax import lax
 
 from jaxnav.agents.distributions import Beta
-from jaxnav.configlib import param, validate
+from jaxnav.configlib import ConfigError, param, validate
 
 
 @dataclasses.dataclass(frozen=True)
@@ -69,9 +70,24 @@ class NetworkConfig:
     # iteration's kernel time on one H200; "matmul" trained at 0.96x there, "f32" ran the update
     # at 1.00x, so the default stays (benchmarks/RESULTS.md, sessions 36-37).
     bias_grad: str = param("autodiff", choices=("autodiff", "f32", "matmul"))
+    # Memory layout of the conv stack's activations (same parameters, same function). "nhwc":
+    # [B, az, el, C], batch first. "hwcn": [az, el, C, B], batch last: every sum over the batch
+    # in the backward (bias and tap gradients) becomes a reduction over the minor axis, and
+    # every conv and pointwise layer a batched matmul with the batch as the GEMM's N. A GPU A/B
+    # candidate (benchmarks/RESULTS.md, session 37); "folded" / "hybrid" convs only.
+    layout: str = param("nhwc", choices=("nhwc", "hwcn"))
 
     def __post_init__(self) -> None:
         validate(self)
+        if self.layout == "hwcn" and self.conv_impl not in ("folded", "hybrid"):
+            raise ConfigError(
+                f"network.conv_impl={self.conv_impl!r} is not allowed with network.layout='hwcn': "
+                "must be one of 'folded', 'hybrid'"
+            )
+        if self.layout == "hwcn" and self.bias_grad != "autodiff":
+            raise ConfigError(
+                f"network.bias_grad={self.bias_grad!r} is not allowed with network.layout='hwcn': must be 'autodiff'"
+            )
 
 
 # (kernel (az, el), stride (az, el)) per conv layer.
@@ -125,16 +141,31 @@ def add_bias(y: jax.Array, bias: jax.Array, how: str = "autodiff") -> jax.Array:
     return _plus(y, bias) if how == "autodiff" else _add_bias_custom(y, bias, how)
 
 
-def _shifted(x: jax.Array, kernel: tuple[int, int], stride: tuple[int, int]) -> list[jax.Array]:
-    """The kh * kw shifted, strided views of x [B, H, W, C] that a conv's taps read."""
+def _circular_pad(x: jax.Array, p: int, axis: int) -> jax.Array:
+    """x with p entries wrapped around at both ends of `axis` (the circular azimuth)."""
+    if not p:
+        return x
+    n = x.shape[axis]
+    return jnp.concatenate([lax.slice_in_dim(x, n - p, n, axis=axis), x, lax.slice_in_dim(x, 0, p, axis=axis)], axis)
+
+
+def _strided(x: jax.Array, start: int, size: int, stride: int, axis: int) -> jax.Array:
+    return lax.slice_in_dim(x, start, start + stride * (size - 1) + 1, stride, axis)
+
+
+def _shifted(x: jax.Array, kernel: tuple[int, int], stride: tuple[int, int], axis: int = 1) -> list[jax.Array]:
+    """The kh * kw shifted, strided views of x that a conv's taps read: x is [B, H, W, C]
+    (`axis=1`) or [H, W, C, B] (`axis=0`), H the azimuth at `axis`, W the elevation after it."""
     kh, kw = kernel
     sh, sw = stride
-    h, w = x.shape[1], x.shape[2]
+    h, w = x.shape[axis], x.shape[axis + 1]
     ho, wo = -(-h // sh), -(-w // sw)
-    ph, pw = kh // 2, kw // 2
-    x = jnp.concatenate([x[:, h - ph :], x, x[:, :ph]], axis=1) if ph else x  # circular azimuth
-    x = jnp.pad(x, ((0, 0), (0, 0), (pw, pw), (0, 0)))  # zero-padded elevation
-    return [x[:, i : i + sh * (ho - 1) + 1 : sh, j : j + sw * (wo - 1) + 1 : sw] for i in range(kh) for j in range(kw)]
+    pw = kw // 2
+    x = _circular_pad(x, kh // 2, axis)
+    pad = [(0, 0)] * x.ndim
+    pad[axis + 1] = (pw, pw)  # zero-padded elevation
+    x = jnp.pad(x, pad)
+    return [_strided(_strided(x, i, ho, sh, axis), j, wo, sw, axis + 1) for i in range(kh) for j in range(kw)]
 
 
 def _selector(w_in: int, kw: int, sw: int) -> np.ndarray:
@@ -168,12 +199,19 @@ def _toeplitz_kernel(kernel: jax.Array, kh: int, kw: int, stride: tuple[int, int
     return jnp.einsum("hiu,ifg->hfug", a, f).reshape(h_in * f.shape[1], -1)
 
 
-def _az_patches(x: jax.Array, kh: int, sh: int) -> jax.Array:
-    """[B, H, F] -> [B, ceil(H / sh), kh * F]: circular azimuth patches of a folded tensor."""
-    h = x.shape[1]
-    ho, ph = -(-h // sh), kh // 2
-    x = jnp.concatenate([x[:, h - ph :], x, x[:, :ph]], axis=1) if ph else x
-    return jnp.concatenate([x[:, i : i + sh * (ho - 1) + 1 : sh] for i in range(kh)], axis=-1)
+def _az_patches(x: jax.Array, kh: int, sh: int, axis: int = 1) -> jax.Array:
+    """Circular azimuth patches of a folded tensor: [B, H, F] -> [B, ceil(H / sh), kh * F]
+    (`axis=1`), or [H, F, B] -> [ceil(H / sh), kh * F, B] (`axis=0`)."""
+    ho = -(-x.shape[axis] // sh)
+    x = _circular_pad(x, kh // 2, axis)
+    return jnp.concatenate([_strided(x, i, ho, sh, axis) for i in range(kh)], axis=axis + 1)
+
+
+def _matmul_hwcn(w: jax.Array, x: jax.Array) -> jax.Array:
+    """[K, N] weight on [P, K, B] -> [P, N, B]: one batched GEMM over P with the batch B as the
+    GEMM's columns (the weight broadcast over P, so the output needs no transpose)."""
+    wt = jnp.broadcast_to(w.T, (x.shape[0], *w.T.shape))
+    return lax.dot_general(wt, x, (((2,), (1,)), ((0,), (0,))))
 
 
 def _fold_kernel(kernel: jax.Array, kh: int, kw: int, sw: int, w_in: int, depthwise: bool) -> jax.Array:
@@ -202,14 +240,21 @@ class Conv(nn.Module):
     dtype: jnp.dtype = jnp.float32
     lowering: str = "shifted"  # "shifted", "folded" or "dense"
     bias_grad: str = "autodiff"
+    batch_minor: bool = False  # x is [H, W, C, B] ("folded" only)
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
         (kh, kw), (sh, sw) = self.kernel, self.stride
-        b, h, w, c = x.shape
+        b, h, w, c = (x.shape[-1], *x.shape[:-1]) if self.batch_minor else x.shape
         kernel = self.param("kernel", nn.initializers.lecun_normal(), (kh * kw * c, self.features))
         bias = self.param("bias", nn.initializers.zeros, (self.features,))
         x = x.astype(self.dtype)
+        if self.batch_minor:
+            if self.lowering != "folded":
+                raise ValueError(f"Conv: batch_minor needs lowering='folded', got {self.lowering!r}")
+            wf = _fold_kernel(kernel, kh, kw, sw, w, depthwise=False).astype(self.dtype)
+            y = _matmul_hwcn(wf, _az_patches(x.reshape(h, w * c, b), kh, sh, axis=0))
+            return y.reshape(y.shape[0], -1, self.features, b) + bias[:, None].astype(self.dtype)
         if self.lowering == "dense":
             y = x.reshape(b, -1) @ _toeplitz_kernel(kernel, kh, kw, self.stride, h, w).astype(self.dtype)
             y = y.reshape(b, -(-h // sh), -(-w // sw), self.features)
@@ -230,15 +275,24 @@ class DepthwiseConv(nn.Module):
     dtype: jnp.dtype = jnp.float32
     folded: bool = False
     bias_grad: str = "autodiff"
+    batch_minor: bool = False  # x is [H, W, C, B]
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
         (kh, kw), (sh, sw) = self.kernel, self.stride
         taps = kh * kw
-        bsz, h, wd, c = x.shape
+        bsz, h, wd, c = (x.shape[-1], *x.shape[:-1]) if self.batch_minor else x.shape
         w = self.param("kernel", nn.initializers.normal(np.sqrt(1.0 / taps)), (taps, c)).astype(self.dtype)
         b = self.param("bias", nn.initializers.zeros, (c,))
         x = x.astype(self.dtype)
+        if self.batch_minor:
+            if self.folded:
+                wf = _fold_kernel(w, kh, kw, sw, wd, depthwise=True)
+                y = _matmul_hwcn(wf, _az_patches(x.reshape(h, wd * c, bsz), kh, sh, axis=0))
+                y = y.reshape(y.shape[0], -1, c, bsz)
+            else:
+                y = sum(v * w[t][:, None] for t, v in enumerate(_shifted(x, self.kernel, self.stride, axis=0)))
+            return y + b[:, None].astype(self.dtype)
         if self.folded:
             y = _az_patches(x.reshape(bsz, h, wd * c), kh, sh) @ _fold_kernel(w, kh, kw, sw, wd, depthwise=True)
             y = y.reshape(bsz, y.shape[1], -1, c)
@@ -253,11 +307,16 @@ class Dense(nn.Module):
     features: int
     dtype: jnp.dtype = jnp.float32
     bias_grad: str = "autodiff"
+    batch_minor: bool = False  # x is [H, W, C, B], the features at axis -2
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
-        kernel = self.param("kernel", nn.initializers.lecun_normal(), (x.shape[-1], self.features))
+        axis = -2 if self.batch_minor else -1
+        kernel = self.param("kernel", nn.initializers.lecun_normal(), (x.shape[axis], self.features))
         bias = self.param("bias", nn.initializers.zeros, (self.features,))
+        if self.batch_minor:
+            y = _matmul_hwcn(kernel.astype(self.dtype), x.astype(self.dtype).reshape(-1, *x.shape[-2:]))
+            return y.reshape(*x.shape[:-2], self.features, x.shape[-1]) + bias[:, None].astype(self.dtype)
         y = jax.lax.dot_general(x.astype(self.dtype), kernel.astype(self.dtype), (((x.ndim - 1,), (0,)), ((), ())))
         return add_bias(y, bias, self.bias_grad)
 
@@ -285,14 +344,21 @@ class LidarEncoder(nn.Module):
         lowering = {"hybrid": "folded"}.get(self.cfg.conv_impl, self.cfg.conv_impl)
         folded_dw = self.cfg.conv_impl == "folded"
         bg = self.cfg.bias_grad
+        minor = self.cfg.layout == "hwcn"
+        lead = x.shape[:-3]
+        if minor:  # [..., H, W, 1] -> [H, W, 1, N]: the batch last, through the whole stack
+            x = jnp.moveaxis(x.reshape(-1, *x.shape[-3:]), 0, -1)
+        kw = dict(dtype=dt, bias_grad=bg, batch_minor=minor)
         for i, ((kernel, stride), ch) in enumerate(zip(CONV_LAYOUT, self.cfg.conv_channels, strict=True)):
             if i >= 2 and self.cfg.dsc:
                 name = f"dsc{i + 1}_depthwise"
-                x = DepthwiseConv(kernel, stride, dtype=dt, folded=folded_dw, bias_grad=bg, name=name)(x)
-                x = Dense(ch, dtype=dt, bias_grad=bg, name=f"dsc{i + 1}_pointwise")(x)
+                x = DepthwiseConv(kernel, stride, folded=folded_dw, name=name, **kw)(x)
+                x = Dense(ch, name=f"dsc{i + 1}_pointwise", **kw)(x)
             else:
-                x = Conv(ch, kernel, stride, dtype=dt, lowering=lowering, bias_grad=bg, name=f"conv{i + 1}")(x)
+                x = Conv(ch, kernel, stride, lowering=lowering, name=f"conv{i + 1}", **kw)(x)
             x = act(x)
+        if minor:  # [H, W, C, N] -> [..., H * W * C] in the nhwc flattening order
+            return x.reshape(-1, x.shape[-1]).T.reshape(*lead, -1)
         return x.reshape(*x.shape[:-3], -1)
 
 

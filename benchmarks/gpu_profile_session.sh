@@ -3,13 +3,14 @@
 # first so that a cut-short call still returns the A/Bs. Session 36 (one H200) split an iteration
 # kernel by kernel: the update's network was 57% of the kernel time, the encoder's sums over the
 # batch in the backward 26%. Session 37 tried summing the bias gradients on the tensor cores
-# (`network.bias_grad=matmul`, 0.96x: rejected) and added `network.layout=hwcn`, the conv stack
-# with the batch as the last axis (CPU-tested, same function). This script A/Bs the layout:
-# 1. training throughput of the paper config in fresh processes on one card, alternating: its
-#    defaults (layout=nhwc), layout=hwcn, again both (two fresh runs of one setting spread up to
-#    3.6% in session 36, so one run each would not tell a 5% change);
-# 2. the update alone for nhwc and hwcn, `hybrid` and `folded` bf16 (benchmarks.network_variants);
-# 3. the kernel profile with layout=hwcn and XLA's command buffers off (inside a CUDA graph
+# (`network.bias_grad=matmul`, 0.96x: rejected) and added two batch-last `network.layout`s for
+# the conv stack, `hwcn` and `wchn` (CPU-tested, same function). This script A/Bs them:
+# 1. the update alone for nhwc, hwcn and wchn, `hybrid` bf16, and `folded` bf16 with wchn
+#    (benchmarks.network_variants, about 90 s);
+# 2. training throughput of the paper config in fresh processes on one card, alternating:
+#    default (nhwc), wchn, hwcn, default again (two fresh runs of one setting spread up to 3.6%
+#    in session 36);
+# 3. the kernel profile with layout=wchn and XLA's command buffers off (inside a CUDA graph
 #    kernels lose their sources), to set beside session 36's prof_paper_nocmdbuf.json;
 # 4. (not with QUICK=1) the env alone at 16,384 envs (#5's 10M target).
 # QUICK=1: parts 1-3 (the timeouts add up to 580 s; in session 37 parts 1-3 of the bias A/B took
@@ -21,18 +22,18 @@ mkdir -p "$OUT"
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader
 git log --oneline -1
 t=$(date +%s)
-TT="python -m benchmarks.train_throughput --config configs/paper.yaml --iterations 3 --reps 3"
-for rep in 1 2; do
-  timeout 85 $TT --json "$OUT/tt_default_$rep.json"
-  timeout 85 $TT --json "$OUT/tt_hwcn_$rep.json" network.layout=hwcn
-done
-echo "[profile] A/Bs done after $(( $(date +%s) - t )) s"
 timeout 120 python -m benchmarks.network_variants \
-  --variants hybrid-bf16 hybrid-bf16:hwcn folded-bf16 folded-bf16:hwcn --json "$OUT/update_layout.json"
+  --variants hybrid-bf16 hybrid-bf16:hwcn hybrid-bf16:wchn folded-bf16:wchn --json "$OUT/update_layout.json"
 echo "[profile] update alone done after $(( $(date +%s) - t )) s"
+TT="python -m benchmarks.train_throughput --config configs/paper.yaml --iterations 3 --reps 3"
+timeout 85 $TT --json "$OUT/tt_default_1.json"
+timeout 85 $TT --json "$OUT/tt_wchn.json" network.layout=wchn
+timeout 85 $TT --json "$OUT/tt_hwcn.json" network.layout=hwcn
+timeout 85 $TT --json "$OUT/tt_default_2.json"
+echo "[profile] A/Bs done after $(( $(date +%s) - t )) s"
 PROF="python -m benchmarks.profile_kernels --config configs/paper.yaml --iterations 2"
-XLA_FLAGS=--xla_gpu_enable_command_buffer= timeout 120 $PROF --top 45 --json "$OUT/prof_hwcn_nocmdbuf.json" \
-  network.layout=hwcn
+XLA_FLAGS=--xla_gpu_enable_command_buffer= timeout 120 $PROF --top 45 --json "$OUT/prof_wchn_nocmdbuf.json" \
+  network.layout=wchn
 echo "[profile] kernels done after $(( $(date +%s) - t )) s"
 [ -n "$QUICK" ] && { echo "[profile] done after $(( $(date +%s) - t )) s"; exit 0; }
 timeout 80 python -m benchmarks.env_throughput --num-envs 16384 --variants env --steps 100 --json "$OUT/env16k.json"

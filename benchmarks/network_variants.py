@@ -12,7 +12,7 @@ the flattened grid with its Toeplitz matrix, depthwise as in `hybrid`), `flax-co
 feature_group_count for the depthwise layers),
 `mlp` (an MLP of about the same parameter count: the ceiling). A conv variant may end in
 `:f32` or `:matmul`, the encoder's `network.bias_grad` (e.g. `hybrid-bf16:matmul`), and in
-`:hwcn`, the batch-last `network.layout` (e.g. `hybrid-bf16:hwcn`).
+`:hwcn` or `:wchn`, a batch-last `network.layout` (e.g. `hybrid-bf16:wchn`).
 """
 
 from __future__ import annotations
@@ -76,7 +76,7 @@ def make(variant: str):
     variant, *options = variant.split(":")
     dtype = "bfloat16" if variant.endswith("bf16") else "float32"
     impl = variant.removesuffix("-bf16")
-    layouts = [o for o in options if o in ("nhwc", "hwcn")]
+    layouts = [o for o in options if o in ("nhwc", "hwcn", "wchn")]
     bias_grad = [o for o in options if o not in layouts]
     cfg = NetworkConfig(
         compute_dtype=dtype, conv_impl=impl, bias_grad=(bias_grad or ["autodiff"])[0], layout=(layouts or ["nhwc"])[0]

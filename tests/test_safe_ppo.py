@@ -227,11 +227,12 @@ def test_bias_grad_variants_give_the_same_function_and_gradient(how):
         np.testing.assert_allclose(b, a, rtol=1e-4, atol=1e-6)
 
 
+@pytest.mark.parametrize("layout", ["hwcn", "wchn"])
 @pytest.mark.parametrize("impl", ["hybrid", "folded"])
-def test_batch_last_layout_computes_the_same_function_with_the_same_params(impl):
-    """`network.layout=hwcn` keeps the batch last through the conv stack: same parameter tree,
-    same function and gradient in float32; in bfloat16 it agrees with the batch-first network to
-    bfloat16 rounding."""
+def test_batch_last_layout_computes_the_same_function_with_the_same_params(impl, layout):
+    """A batch-last `network.layout` keeps the batch last through the conv stack: same parameter
+    tree, same function and gradient in float32; in bfloat16 it agrees with the batch-first
+    network to bfloat16 rounding."""
     from jaxnav.agents.networks import ActorCritic
 
     obs = jax.random.uniform(jax.random.key(1), (37, 157))
@@ -242,7 +243,7 @@ def test_batch_last_layout_computes_the_same_function_with_the_same_params(impl)
 
     for dtype, rtol in (("float32", 1e-5), ("bfloat16", 2e-2)):
         first, last = (
-            ActorCritic(NetworkConfig(conv_impl=impl, compute_dtype=dtype, layout=x)) for x in ("nhwc", "hwcn")
+            ActorCritic(NetworkConfig(conv_impl=impl, compute_dtype=dtype, layout=x)) for x in ("nhwc", layout)
         )
         params = first.init(jax.random.key(0), obs)["params"]
         same = jax.tree.map(np.array_equal, params, last.init(jax.random.key(0), obs)["params"])
@@ -262,6 +263,8 @@ def test_batch_last_layout_rejects_the_lowerings_it_does_not_have():
         NetworkConfig(conv_impl="shifted", layout="hwcn")
     with pytest.raises(ConfigError, match=r"network.bias_grad='matmul'.*must be 'autodiff'"):
         NetworkConfig(conv_impl="hybrid", layout="hwcn", bias_grad="matmul")
+    with pytest.raises(ConfigError, match=r"network.conv_impl='dense'.*layout='wchn'"):
+        NetworkConfig(conv_impl="dense", layout="wchn")
     with pytest.raises(ConfigError, match=r"layout='nchw' is not allowed"):
         NetworkConfig(layout="nchw")
 

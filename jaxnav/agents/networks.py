@@ -71,22 +71,24 @@ class NetworkConfig:
     # at 1.00x, so the default stays (benchmarks/RESULTS.md, sessions 36-37).
     bias_grad: str = param("autodiff", choices=("autodiff", "f32", "matmul"))
     # Memory layout of the conv stack's activations (same parameters, same function). "nhwc":
-    # [B, az, el, C], batch first. "hwcn": [az, el, C, B], batch last: every sum over the batch
-    # in the backward (bias and tap gradients) becomes a reduction over the minor axis, and
-    # every conv and pointwise layer a batched matmul with the batch as the GEMM's N. A GPU A/B
-    # candidate (benchmarks/RESULTS.md, session 37); "folded" / "hybrid" convs only.
-    layout: str = param("nhwc", choices=("nhwc", "hwcn"))
+    # [B, az, el, C], batch first. Batch last, so that every sum over the batch in the backward
+    # (bias and tap gradients) is a reduction over the minor axis and the batch is each GEMM's
+    # N: "hwcn" [az, el, C, B] (a GEMM per output azimuth, batched) and "wchn" [el, C, az, B]
+    # (each layer one plain GEMM: rows (el, C), columns (az, B)). GPU A/B candidates
+    # (benchmarks/RESULTS.md, session 37); "folded" / "hybrid" convs only.
+    layout: str = param("nhwc", choices=("nhwc", "hwcn", "wchn"))
 
     def __post_init__(self) -> None:
         validate(self)
-        if self.layout == "hwcn" and self.conv_impl not in ("folded", "hybrid"):
+        if self.layout != "nhwc" and self.conv_impl not in ("folded", "hybrid"):
             raise ConfigError(
-                f"network.conv_impl={self.conv_impl!r} is not allowed with network.layout='hwcn': "
+                f"network.conv_impl={self.conv_impl!r} is not allowed with network.layout={self.layout!r}: "
                 "must be one of 'folded', 'hybrid'"
             )
-        if self.layout == "hwcn" and self.bias_grad != "autodiff":
+        if self.layout != "nhwc" and self.bias_grad != "autodiff":
             raise ConfigError(
-                f"network.bias_grad={self.bias_grad!r} is not allowed with network.layout='hwcn': must be 'autodiff'"
+                f"network.bias_grad={self.bias_grad!r} is not allowed with network.layout={self.layout!r}: "
+                "must be 'autodiff'"
             )
 
 
@@ -153,19 +155,21 @@ def _strided(x: jax.Array, start: int, size: int, stride: int, axis: int) -> jax
     return lax.slice_in_dim(x, start, start + stride * (size - 1) + 1, stride, axis)
 
 
-def _shifted(x: jax.Array, kernel: tuple[int, int], stride: tuple[int, int], axis: int = 1) -> list[jax.Array]:
-    """The kh * kw shifted, strided views of x that a conv's taps read: x is [B, H, W, C]
-    (`axis=1`) or [H, W, C, B] (`axis=0`), H the azimuth at `axis`, W the elevation after it."""
+def _shifted(
+    x: jax.Array, kernel: tuple[int, int], stride: tuple[int, int], axes: tuple[int, int] = (1, 2)
+) -> list[jax.Array]:
+    """The kh * kw shifted, strided views of x that a conv's taps read; `axes` are x's azimuth
+    and elevation axes ([B, H, W, C]: (1, 2))."""
     kh, kw = kernel
     sh, sw = stride
-    h, w = x.shape[axis], x.shape[axis + 1]
-    ho, wo = -(-h // sh), -(-w // sw)
+    az, el = axes
+    ho, wo = -(-x.shape[az] // sh), -(-x.shape[el] // sw)
     pw = kw // 2
-    x = _circular_pad(x, kh // 2, axis)
+    x = _circular_pad(x, kh // 2, az)
     pad = [(0, 0)] * x.ndim
-    pad[axis + 1] = (pw, pw)  # zero-padded elevation
+    pad[el] = (pw, pw)  # zero-padded elevation
     x = jnp.pad(x, pad)
-    return [_strided(_strided(x, i, ho, sh, axis), j, wo, sw, axis + 1) for i in range(kh) for j in range(kw)]
+    return [_strided(_strided(x, i, ho, sh, az), j, wo, sw, el) for i in range(kh) for j in range(kw)]
 
 
 def _selector(w_in: int, kw: int, sw: int) -> np.ndarray:
@@ -199,19 +203,11 @@ def _toeplitz_kernel(kernel: jax.Array, kh: int, kw: int, stride: tuple[int, int
     return jnp.einsum("hiu,ifg->hfug", a, f).reshape(h_in * f.shape[1], -1)
 
 
-def _az_patches(x: jax.Array, kh: int, sh: int, axis: int = 1) -> jax.Array:
-    """Circular azimuth patches of a folded tensor: [B, H, F] -> [B, ceil(H / sh), kh * F]
-    (`axis=1`), or [H, F, B] -> [ceil(H / sh), kh * F, B] (`axis=0`)."""
-    ho = -(-x.shape[axis] // sh)
-    x = _circular_pad(x, kh // 2, axis)
-    return jnp.concatenate([_strided(x, i, ho, sh, axis) for i in range(kh)], axis=axis + 1)
-
-
-def _matmul_hwcn(w: jax.Array, x: jax.Array) -> jax.Array:
-    """[K, N] weight on [P, K, B] -> [P, N, B]: one batched GEMM over P with the batch B as the
-    GEMM's columns (the weight broadcast over P, so the output needs no transpose)."""
-    wt = jnp.broadcast_to(w.T, (x.shape[0], *w.T.shape))
-    return lax.dot_general(wt, x, (((2,), (1,)), ((0,), (0,))))
+def _az_patches(x: jax.Array, kh: int, sh: int) -> jax.Array:
+    """[B, H, F] -> [B, ceil(H / sh), kh * F]: circular azimuth patches of a folded tensor."""
+    ho = -(-x.shape[1] // sh)
+    x = _circular_pad(x, kh // 2, 1)
+    return jnp.concatenate([_strided(x, i, ho, sh, 1) for i in range(kh)], axis=-1)
 
 
 def _fold_kernel(kernel: jax.Array, kh: int, kw: int, sw: int, w_in: int, depthwise: bool) -> jax.Array:
@@ -230,6 +226,65 @@ def _fold_kernel(kernel: jax.Array, kh: int, kw: int, sw: int, w_in: int, depthw
     return f.reshape(kh * w_in * f.shape[2], -1)
 
 
+# Batch-last layouts (`NetworkConfig.layout`): the permutation of [B, H, W, C] each one holds.
+_PERM = {"nhwc": (0, 1, 2, 3), "hwcn": (1, 2, 3, 0), "wchn": (2, 3, 1, 0)}
+
+
+def to_layout(x: jax.Array, layout: str) -> jax.Array:
+    """[B, H, W, C] -> the activation layout `layout`."""
+    return jnp.transpose(x, _PERM[layout])
+
+
+def from_layout(x: jax.Array, layout: str) -> jax.Array:
+    """The activation layout `layout` -> [B, H, W, C]."""
+    return jnp.transpose(x, tuple(np.argsort(_PERM[layout])))
+
+
+def _dims(x: jax.Array, layout: str) -> tuple[int, int, int, int]:
+    """(B, H, W, C) of an activation held in `layout`."""
+    return tuple(x.shape[_PERM[layout].index(d)] for d in range(4))
+
+
+def _along_channels(v: jax.Array, layout: str) -> jax.Array:
+    """A per-channel vector shaped to broadcast against an activation in `layout`."""
+    shape = [1, 1, 1, 1]
+    shape[_PERM[layout].index(3)] = -1
+    return v.reshape(shape)
+
+
+def _contract_first(w: jax.Array, x: jax.Array) -> jax.Array:
+    """w [K, M] and x [K, N] -> [M, N] (w^T x, without a transpose op)."""
+    return lax.dot_general(w, x, (((0,), (0,)), ((), ())))
+
+
+def _folded_batch_last(x: jax.Array, wf: jax.Array, kh: int, sh: int, cout: int, layout: str) -> jax.Array:
+    """A folded conv ([kh * W * Cin, Wo * Cout] weight, `_fold_kernel`) on a batch-last
+    activation: "hwcn", a GEMM per output azimuth (batched) with the batch as its columns;
+    "wchn", one GEMM of the weight and the [kh * W * Cin, Ho * B] patches."""
+    b, h, w, c = _dims(x, layout)
+    ho = -(-h // sh)
+    if layout == "hwcn":
+        xf = _circular_pad(x.reshape(h, w * c, b), kh // 2, 0)
+        p = jnp.concatenate([_strided(xf, i, ho, sh, 0) for i in range(kh)], axis=1)  # [Ho, K, B]
+        y = lax.dot_general(jnp.broadcast_to(wf.T, (ho, *wf.T.shape)), p, (((2,), (1,)), ((0,), (0,))))
+        return y.reshape(ho, -1, cout, b)
+    xf = _circular_pad(x.reshape(w * c, h, b), kh // 2, 1)
+    p = jnp.stack([_strided(xf, i, ho, sh, 1) for i in range(kh)]).reshape(kh * w * c, ho * b)
+    return _contract_first(wf, p).reshape(-1, cout, ho, b)
+
+
+def _pointwise_batch_last(x: jax.Array, kernel: jax.Array, layout: str) -> jax.Array:
+    """A 1x1 conv (`kernel` [Cin, Cout]) on a batch-last activation."""
+    b, h, w, c = _dims(x, layout)
+    if layout == "hwcn":
+        xs = x.reshape(h * w, c, b)
+        y = lax.dot_general(jnp.broadcast_to(kernel.T, (h * w, *kernel.T.shape)), xs, (((2,), (1,)), ((0,), (0,))))
+        return y.reshape(h, w, -1, b)
+    # "wchn": one GEMM over the (elevation, channel) rows, the kernel repeated per elevation.
+    k = kernel if w == 1 else jnp.kron(jnp.eye(w, dtype=kernel.dtype), kernel)
+    return _contract_first(k, x.reshape(w * c, h * b)).reshape(w, -1, h, b)
+
+
 class Conv(nn.Module):
     """Standard 2-D conv as one matmul: over gathered patches (shifted, folded) or of the whole
     flattened grid with its Toeplitz matrix (dense)."""
@@ -240,21 +295,21 @@ class Conv(nn.Module):
     dtype: jnp.dtype = jnp.float32
     lowering: str = "shifted"  # "shifted", "folded" or "dense"
     bias_grad: str = "autodiff"
-    batch_minor: bool = False  # x is [H, W, C, B] ("folded" only)
+    layout: str = "nhwc"  # of x and the output (`NetworkConfig.layout`; batch-last: "folded" only)
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
         (kh, kw), (sh, sw) = self.kernel, self.stride
-        b, h, w, c = (x.shape[-1], *x.shape[:-1]) if self.batch_minor else x.shape
+        b, h, w, c = _dims(x, self.layout)
         kernel = self.param("kernel", nn.initializers.lecun_normal(), (kh * kw * c, self.features))
         bias = self.param("bias", nn.initializers.zeros, (self.features,))
         x = x.astype(self.dtype)
-        if self.batch_minor:
+        if self.layout != "nhwc":
             if self.lowering != "folded":
-                raise ValueError(f"Conv: batch_minor needs lowering='folded', got {self.lowering!r}")
+                raise ValueError(f"Conv: layout {self.layout!r} needs lowering='folded', got {self.lowering!r}")
             wf = _fold_kernel(kernel, kh, kw, sw, w, depthwise=False).astype(self.dtype)
-            y = _matmul_hwcn(wf, _az_patches(x.reshape(h, w * c, b), kh, sh, axis=0))
-            return y.reshape(y.shape[0], -1, self.features, b) + bias[:, None].astype(self.dtype)
+            y = _folded_batch_last(x, wf, kh, sh, self.features, self.layout)
+            return y + _along_channels(bias, self.layout).astype(self.dtype)
         if self.lowering == "dense":
             y = x.reshape(b, -1) @ _toeplitz_kernel(kernel, kh, kw, self.stride, h, w).astype(self.dtype)
             y = y.reshape(b, -(-h // sh), -(-w // sw), self.features)
@@ -275,24 +330,25 @@ class DepthwiseConv(nn.Module):
     dtype: jnp.dtype = jnp.float32
     folded: bool = False
     bias_grad: str = "autodiff"
-    batch_minor: bool = False  # x is [H, W, C, B]
+    layout: str = "nhwc"  # of x and the output (`NetworkConfig.layout`)
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
         (kh, kw), (sh, sw) = self.kernel, self.stride
         taps = kh * kw
-        bsz, h, wd, c = (x.shape[-1], *x.shape[:-1]) if self.batch_minor else x.shape
+        bsz, h, wd, c = _dims(x, self.layout)
         w = self.param("kernel", nn.initializers.normal(np.sqrt(1.0 / taps)), (taps, c)).astype(self.dtype)
         b = self.param("bias", nn.initializers.zeros, (c,))
         x = x.astype(self.dtype)
-        if self.batch_minor:
+        if self.layout != "nhwc":
             if self.folded:
                 wf = _fold_kernel(w, kh, kw, sw, wd, depthwise=True)
-                y = _matmul_hwcn(wf, _az_patches(x.reshape(h, wd * c, bsz), kh, sh, axis=0))
-                y = y.reshape(y.shape[0], -1, c, bsz)
+                y = _folded_batch_last(x, wf, kh, sh, c, self.layout)
             else:
-                y = sum(v * w[t][:, None] for t, v in enumerate(_shifted(x, self.kernel, self.stride, axis=0)))
-            return y + b[:, None].astype(self.dtype)
+                axes = (_PERM[self.layout].index(1), _PERM[self.layout].index(2))
+                taps_x = _shifted(x, self.kernel, self.stride, axes)
+                y = sum(v * _along_channels(w[t], self.layout) for t, v in enumerate(taps_x))
+            return y + _along_channels(b, self.layout).astype(self.dtype)
         if self.folded:
             y = _az_patches(x.reshape(bsz, h, wd * c), kh, sh) @ _fold_kernel(w, kh, kw, sw, wd, depthwise=True)
             y = y.reshape(bsz, y.shape[1], -1, c)
@@ -307,16 +363,16 @@ class Dense(nn.Module):
     features: int
     dtype: jnp.dtype = jnp.float32
     bias_grad: str = "autodiff"
-    batch_minor: bool = False  # x is [H, W, C, B], the features at axis -2
+    layout: str = "nhwc"  # "nhwc": features last, any leading axes; else a 1x1 conv in that layout
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
-        axis = -2 if self.batch_minor else -1
-        kernel = self.param("kernel", nn.initializers.lecun_normal(), (x.shape[axis], self.features))
+        n_in = x.shape[-1] if self.layout == "nhwc" else _dims(x, self.layout)[3]
+        kernel = self.param("kernel", nn.initializers.lecun_normal(), (n_in, self.features))
         bias = self.param("bias", nn.initializers.zeros, (self.features,))
-        if self.batch_minor:
-            y = _matmul_hwcn(kernel.astype(self.dtype), x.astype(self.dtype).reshape(-1, *x.shape[-2:]))
-            return y.reshape(*x.shape[:-2], self.features, x.shape[-1]) + bias[:, None].astype(self.dtype)
+        if self.layout != "nhwc":
+            y = _pointwise_batch_last(x.astype(self.dtype), kernel.astype(self.dtype), self.layout)
+            return y + _along_channels(bias, self.layout).astype(self.dtype)
         y = jax.lax.dot_general(x.astype(self.dtype), kernel.astype(self.dtype), (((x.ndim - 1,), (0,)), ((), ())))
         return add_bias(y, bias, self.bias_grad)
 
@@ -344,11 +400,11 @@ class LidarEncoder(nn.Module):
         lowering = {"hybrid": "folded"}.get(self.cfg.conv_impl, self.cfg.conv_impl)
         folded_dw = self.cfg.conv_impl == "folded"
         bg = self.cfg.bias_grad
-        minor = self.cfg.layout == "hwcn"
+        layout = self.cfg.layout
         lead = x.shape[:-3]
-        if minor:  # [..., H, W, 1] -> [H, W, 1, N]: the batch last, through the whole stack
-            x = jnp.moveaxis(x.reshape(-1, *x.shape[-3:]), 0, -1)
-        kw = dict(dtype=dt, bias_grad=bg, batch_minor=minor)
+        if layout != "nhwc":  # the batch last through the whole stack
+            x = to_layout(x.reshape(-1, *x.shape[-3:]), layout)
+        kw = dict(dtype=dt, bias_grad=bg, layout=layout)
         for i, ((kernel, stride), ch) in enumerate(zip(CONV_LAYOUT, self.cfg.conv_channels, strict=True)):
             if i >= 2 and self.cfg.dsc:
                 name = f"dsc{i + 1}_depthwise"
@@ -357,8 +413,8 @@ class LidarEncoder(nn.Module):
             else:
                 x = Conv(ch, kernel, stride, lowering=lowering, name=f"conv{i + 1}", **kw)(x)
             x = act(x)
-        if minor:  # [H, W, C, N] -> [..., H * W * C] in the nhwc flattening order
-            return x.reshape(-1, x.shape[-1]).T.reshape(*lead, -1)
+        if layout != "nhwc":  # back to [..., H * W * C] in the nhwc flattening order
+            return from_layout(x, layout).reshape(*lead, -1)
         return x.reshape(*x.shape[:-3], -1)
 
 

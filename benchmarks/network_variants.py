@@ -76,12 +76,17 @@ def make(variant: str):
     variant, *options = variant.split(":")
     dtype = "bfloat16" if variant.endswith("bf16") else "float32"
     impl = variant.removesuffix("-bf16")
-    layouts = [o for o in options if o in ("nhwc", "hwcn", "wchn")]
-    bias_grad = [o for o in options if o not in layouts]
-    cfg = NetworkConfig(
-        compute_dtype=dtype, conv_impl=impl, bias_grad=(bias_grad or ["autodiff"])[0], layout=(layouts or ["nhwc"])[0]
-    )
-    return ActorCritic(cfg)
+    kw = dict(compute_dtype=dtype, conv_impl=impl)
+    for o in options:
+        key = "layout" if o in LAYOUTS else "bias_grad" if o in BIAS_GRADS else None
+        if key is None or key in kw:
+            raise SystemExit(f"variant option {o!r}: one of {LAYOUTS} and one of {BIAS_GRADS} at most")
+        kw[key] = o
+    return ActorCritic(NetworkConfig(**kw))
+
+
+LAYOUTS = ("nhwc", "hwcn", "wchn")
+BIAS_GRADS = ("autodiff", "f32", "matmul")
 
 
 class _Patched:
@@ -163,13 +168,9 @@ def main() -> None:
             networks.LidarEncoder = net.original
         rows.append(row)
         print_table([row], list(row))
+        write_json(args.json, args=vars(args), rows=rows)  # after every row: a timeout keeps the rest
     print()
     print_table(rows, list(rows[0]))
-    write_json(
-        args.json,
-        args=vars(args),
-        rows=rows,
-    )
 
 
 if __name__ == "__main__":

@@ -227,31 +227,48 @@ def test_bias_grad_variants_give_the_same_function_and_gradient(how):
         np.testing.assert_allclose(b, a, rtol=1e-4, atol=1e-6)
 
 
-@pytest.mark.parametrize("layout", ["hwcn", "wchn"])
-@pytest.mark.parametrize("impl", ["hybrid", "folded"])
-def test_batch_last_layout_computes_the_same_function_with_the_same_params(impl, layout):
+@pytest.mark.parametrize(
+    "dsc, impl, layout",
+    [
+        (True, "hybrid", "hwcn"),
+        (True, "hybrid", "wchn"),
+        (True, "folded", "hwcn"),
+        (True, "folded", "wchn"),
+        # Standard convs at layers 3-4 (strides (1, 2) and (3, 2)): the Vanilla PPO ablation's network.
+        (False, "folded", "wchn"),
+        pytest.param(False, "folded", "hwcn", marks=pytest.mark.slow),
+    ],
+)
+def test_batch_last_layout_computes_the_same_function_with_the_same_params(dsc, impl, layout):
     """A batch-last `network.layout` keeps the batch last through the conv stack: same parameter
-    tree, same function and gradient in float32; in bfloat16 it agrees with the batch-first
-    network to bfloat16 rounding."""
+    tree, same outputs and gradients in float32; in bfloat16 the same outputs to bfloat16
+    rounding."""
     from jaxnav.agents.networks import ActorCritic
 
     obs = jax.random.uniform(jax.random.key(1), (37, 157))
 
-    def out(net, p):
+    def outputs(net, p):
         dist, v, c = net.apply({"params": p}, obs)
-        return dist.alpha.sum() + (v * obs[:, 20]).sum() + (c * obs[:, 40]).sum()
+        return dist.alpha, dist.beta, v, c
 
-    for dtype, rtol in (("float32", 1e-5), ("bfloat16", 2e-2)):
+    def out(net, p):
+        alpha, _, v, c = outputs(net, p)
+        return alpha.sum() + (v * obs[:, 20]).sum() + (c * obs[:, 40]).sum()
+
+    for dtype in ("float32", "bfloat16"):
         first, last = (
-            ActorCritic(NetworkConfig(conv_impl=impl, compute_dtype=dtype, layout=x)) for x in ("nhwc", layout)
+            ActorCritic(NetworkConfig(dsc=dsc, conv_impl=impl, compute_dtype=dtype, layout=x)) for x in ("nhwc", layout)
         )
         params = first.init(jax.random.key(0), obs)["params"]
         same = jax.tree.map(np.array_equal, params, last.init(jax.random.key(0), obs)["params"])
         assert all(jax.tree.leaves(same))
-        np.testing.assert_allclose(out(last, params), out(first, params), rtol=rtol)
+        for a, b in zip(outputs(first, params), outputs(last, params), strict=True):
+            # Every output element; bfloat16: within 1% of the output's scale (its rounding).
+            atol = 1e-5 if dtype == "float32" else 1e-2 * float(jnp.abs(a).max())
+            np.testing.assert_allclose(b, a, rtol=1e-5 if dtype == "float32" else 0, atol=atol)
         if dtype == "float32":
             ga, gb = (jax.jit(jax.grad(lambda p, n=n: out(n, p)))(params) for n in (first, last))
-            assert float(jnp.abs(ga["encoder"]["dsc3_depthwise"]["kernel"]).max()) > 0
+            assert float(jnp.abs(ga["encoder"]["conv2"]["kernel"]).max()) > 0
             for a, b in zip(jax.tree.leaves(ga), jax.tree.leaves(gb), strict=True):
                 np.testing.assert_allclose(b, a, rtol=1e-4, atol=1e-5)
 
@@ -259,11 +276,11 @@ def test_batch_last_layout_computes_the_same_function_with_the_same_params(impl,
 def test_batch_last_layout_rejects_the_lowerings_it_does_not_have():
     from jaxnav.configlib import ConfigError
 
-    with pytest.raises(ConfigError, match=r"network.conv_impl='shifted'.*layout='hwcn'.*'folded', 'hybrid'"):
+    with pytest.raises(ConfigError, match=r"NetworkConfig.conv_impl='shifted'.*layout='hwcn'.*'folded', 'hybrid'"):
         NetworkConfig(conv_impl="shifted", layout="hwcn")
-    with pytest.raises(ConfigError, match=r"network.bias_grad='matmul'.*must be 'autodiff'"):
+    with pytest.raises(ConfigError, match=r"NetworkConfig.bias_grad='matmul'.*must be 'autodiff'"):
         NetworkConfig(conv_impl="hybrid", layout="hwcn", bias_grad="matmul")
-    with pytest.raises(ConfigError, match=r"network.conv_impl='dense'.*layout='wchn'"):
+    with pytest.raises(ConfigError, match=r"NetworkConfig.conv_impl='dense'.*layout='wchn'"):
         NetworkConfig(conv_impl="dense", layout="wchn")
     with pytest.raises(ConfigError, match=r"layout='nchw' is not allowed"):
         NetworkConfig(layout="nchw")

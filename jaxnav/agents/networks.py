@@ -82,12 +82,12 @@ class NetworkConfig:
         validate(self)
         if self.layout != "nhwc" and self.conv_impl not in ("folded", "hybrid"):
             raise ConfigError(
-                f"network.conv_impl={self.conv_impl!r} is not allowed with network.layout={self.layout!r}: "
+                f"NetworkConfig.conv_impl={self.conv_impl!r} is not allowed with layout={self.layout!r}: "
                 "must be one of 'folded', 'hybrid'"
             )
         if self.layout != "nhwc" and self.bias_grad != "autodiff":
             raise ConfigError(
-                f"network.bias_grad={self.bias_grad!r} is not allowed with network.layout={self.layout!r}: "
+                f"NetworkConfig.bias_grad={self.bias_grad!r} is not allowed with layout={self.layout!r}: "
                 "must be 'autodiff'"
             )
 
@@ -152,6 +152,7 @@ def _circular_pad(x: jax.Array, p: int, axis: int) -> jax.Array:
 
 
 def _strided(x: jax.Array, start: int, size: int, stride: int, axis: int) -> jax.Array:
+    """`size` entries of x along `axis`, from `start`, `stride` apart."""
     return lax.slice_in_dim(x, start, start + stride * (size - 1) + 1, stride, axis)
 
 
@@ -242,6 +243,8 @@ def from_layout(x: jax.Array, layout: str) -> jax.Array:
 
 def _dims(x: jax.Array, layout: str) -> tuple[int, int, int, int]:
     """(B, H, W, C) of an activation held in `layout`."""
+    if x.ndim != 4:
+        raise ValueError(f"a conv layer takes a 4-D activation ({layout}), got shape {x.shape}")
     return tuple(x.shape[_PERM[layout].index(d)] for d in range(4))
 
 
@@ -250,6 +253,16 @@ def _along_channels(v: jax.Array, layout: str) -> jax.Array:
     shape = [1, 1, 1, 1]
     shape[_PERM[layout].index(3)] = -1
     return v.reshape(shape)
+
+
+def _plus_channels(y: jax.Array, bias: jax.Array, layout: str) -> jax.Array:
+    """y + bias along the channel axis of `layout` (in y's dtype)."""
+    return y + _along_channels(bias, layout).astype(y.dtype)
+
+
+def _per_row_gemm(w: jax.Array, x: jax.Array) -> jax.Array:
+    """w [K, M] on x [P, K, B] -> [P, M, B]: a batched GEMM over P, w broadcast (no transposes)."""
+    return lax.dot_general(jnp.broadcast_to(w.T, (x.shape[0], *w.T.shape)), x, (((2,), (1,)), ((0,), (0,))))
 
 
 def _contract_first(w: jax.Array, x: jax.Array) -> jax.Array:
@@ -266,8 +279,7 @@ def _folded_batch_last(x: jax.Array, wf: jax.Array, kh: int, sh: int, cout: int,
     if layout == "hwcn":
         xf = _circular_pad(x.reshape(h, w * c, b), kh // 2, 0)
         p = jnp.concatenate([_strided(xf, i, ho, sh, 0) for i in range(kh)], axis=1)  # [Ho, K, B]
-        y = lax.dot_general(jnp.broadcast_to(wf.T, (ho, *wf.T.shape)), p, (((2,), (1,)), ((0,), (0,))))
-        return y.reshape(ho, -1, cout, b)
+        return _per_row_gemm(wf, p).reshape(ho, -1, cout, b)
     xf = _circular_pad(x.reshape(w * c, h, b), kh // 2, 1)
     p = jnp.stack([_strided(xf, i, ho, sh, 1) for i in range(kh)]).reshape(kh * w * c, ho * b)
     return _contract_first(wf, p).reshape(-1, cout, ho, b)
@@ -277,9 +289,7 @@ def _pointwise_batch_last(x: jax.Array, kernel: jax.Array, layout: str) -> jax.A
     """A 1x1 conv (`kernel` [Cin, Cout]) on a batch-last activation."""
     b, h, w, c = _dims(x, layout)
     if layout == "hwcn":
-        xs = x.reshape(h * w, c, b)
-        y = lax.dot_general(jnp.broadcast_to(kernel.T, (h * w, *kernel.T.shape)), xs, (((2,), (1,)), ((0,), (0,))))
-        return y.reshape(h, w, -1, b)
+        return _per_row_gemm(kernel, x.reshape(h * w, c, b)).reshape(h, w, -1, b)
     # "wchn": one GEMM over the (elevation, channel) rows, the kernel repeated per elevation.
     k = kernel if w == 1 else jnp.kron(jnp.eye(w, dtype=kernel.dtype), kernel)
     return _contract_first(k, x.reshape(w * c, h * b)).reshape(w, -1, h, b)
@@ -308,8 +318,7 @@ class Conv(nn.Module):
             if self.lowering != "folded":
                 raise ValueError(f"Conv: layout {self.layout!r} needs lowering='folded', got {self.lowering!r}")
             wf = _fold_kernel(kernel, kh, kw, sw, w, depthwise=False).astype(self.dtype)
-            y = _folded_batch_last(x, wf, kh, sh, self.features, self.layout)
-            return y + _along_channels(bias, self.layout).astype(self.dtype)
+            return _plus_channels(_folded_batch_last(x, wf, kh, sh, self.features, self.layout), bias, self.layout)
         if self.lowering == "dense":
             y = x.reshape(b, -1) @ _toeplitz_kernel(kernel, kh, kw, self.stride, h, w).astype(self.dtype)
             y = y.reshape(b, -(-h // sh), -(-w // sw), self.features)
@@ -348,7 +357,7 @@ class DepthwiseConv(nn.Module):
                 axes = (_PERM[self.layout].index(1), _PERM[self.layout].index(2))
                 taps_x = _shifted(x, self.kernel, self.stride, axes)
                 y = sum(v * _along_channels(w[t], self.layout) for t, v in enumerate(taps_x))
-            return y + _along_channels(b, self.layout).astype(self.dtype)
+            return _plus_channels(y, b, self.layout)
         if self.folded:
             y = _az_patches(x.reshape(bsz, h, wd * c), kh, sh) @ _fold_kernel(w, kh, kw, sw, wd, depthwise=True)
             y = y.reshape(bsz, y.shape[1], -1, c)
@@ -372,7 +381,7 @@ class Dense(nn.Module):
         bias = self.param("bias", nn.initializers.zeros, (self.features,))
         if self.layout != "nhwc":
             y = _pointwise_batch_last(x.astype(self.dtype), kernel.astype(self.dtype), self.layout)
-            return y + _along_channels(bias, self.layout).astype(self.dtype)
+            return _plus_channels(y, bias, self.layout)
         y = jax.lax.dot_general(x.astype(self.dtype), kernel.astype(self.dtype), (((x.ndim - 1,), (0,)), ((), ())))
         return add_bias(y, bias, self.bias_grad)
 
@@ -400,8 +409,7 @@ class LidarEncoder(nn.Module):
         lowering = {"hybrid": "folded"}.get(self.cfg.conv_impl, self.cfg.conv_impl)
         folded_dw = self.cfg.conv_impl == "folded"
         bg = self.cfg.bias_grad
-        layout = self.cfg.layout
-        lead = x.shape[:-3]
+        layout, lead = self.cfg.layout, x.shape[:-3]
         if layout != "nhwc":  # the batch last through the whole stack
             x = to_layout(x.reshape(-1, *x.shape[-3:]), layout)
         kw = dict(dtype=dt, bias_grad=bg, layout=layout)

@@ -232,7 +232,7 @@ def test_bias_grad_variants_give_the_same_function_and_gradient(how):
     [
         (True, "hybrid", "hwcn"),
         (True, "hybrid", "wchn"),
-        (True, "folded", "hwcn"),
+        pytest.param(True, "folded", "hwcn", marks=pytest.mark.slow),
         (True, "folded", "wchn"),
         # Standard convs at layers 3-4 (strides (1, 2) and (3, 2)): the Vanilla PPO ablation's network.
         (False, "folded", "wchn"),

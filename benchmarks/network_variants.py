@@ -18,6 +18,7 @@ feature_group_count for the depthwise layers),
 from __future__ import annotations
 
 import argparse
+import dataclasses
 
 import flax.linen as nn
 import jax
@@ -85,8 +86,8 @@ def make(variant: str):
     return ActorCritic(NetworkConfig(**kw))
 
 
-LAYOUTS = ("nhwc", "hwcn", "wchn")
-BIAS_GRADS = ("autodiff", "f32", "matmul")
+_FIELDS = {f.name: f for f in dataclasses.fields(NetworkConfig)}
+LAYOUTS, BIAS_GRADS = (_FIELDS[k].metadata["choices"] for k in ("layout", "bias_grad"))
 
 
 class _Patched:

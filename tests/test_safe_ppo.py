@@ -138,6 +138,20 @@ def test_azimuth_padding_is_circular():
     np.testing.assert_allclose(jnp.roll(y, 1, axis=1), y_rolled, atol=1e-5)
 
 
+def _probe(net, params, obs):
+    """One scalar of every network output (alpha, both values), for function and gradient checks."""
+    dist, v, c = net.apply({"params": params}, obs)
+    return dist.alpha.sum() + (v * obs[:, 20]).sum() + (c * obs[:, 40]).sum()
+
+
+def _assert_same_gradients(base, other, params, obs, atol):
+    """`other`'s gradient of `_probe` equals `base`'s leaf by leaf; returns `base`'s."""
+    ga, gb = (jax.jit(jax.grad(lambda p, n=n: _probe(n, p, obs)))(params) for n in (base, other))
+    for a, b in zip(jax.tree.leaves(ga), jax.tree.leaves(gb), strict=True):
+        np.testing.assert_allclose(b, a, rtol=1e-4, atol=atol)
+    return ga
+
+
 @pytest.mark.parametrize(
     ("dsc", "impl"),
     [
@@ -161,15 +175,9 @@ def test_conv_lowerings_compute_the_same_function_with_the_same_params(dsc, impl
     params = shifted.init(jax.random.key(0), obs)["params"]
     assert jax.tree.structure(params) == jax.tree.structure(other.init(jax.random.key(0), obs)["params"])
 
-    def out(net, p):
-        dist, v, c = net.apply({"params": p}, obs)
-        return dist.alpha.sum() + (v * obs[:, 20]).sum() + (c * obs[:, 40]).sum()
-
-    f_shifted, f_other = (jax.jit(lambda p, n=n: out(n, p)) for n in (shifted, other))
+    f_shifted, f_other = (jax.jit(lambda p, n=n: _probe(n, p, obs)) for n in (shifted, other))
     np.testing.assert_allclose(f_other(params), f_shifted(params), rtol=1e-5)
-    ga, gb = (jax.jit(jax.grad(f))(params) for f in (f_shifted, f_other))
-    for a, b in zip(jax.tree.leaves(ga), jax.tree.leaves(gb), strict=True):
-        np.testing.assert_allclose(b, a, rtol=1e-4, atol=1e-5)
+    _assert_same_gradients(shifted, other, params, obs, atol=1e-5)
 
 
 def test_encoder_dense_is_flax_dense_with_the_same_params():
@@ -215,16 +223,9 @@ def test_bias_grad_variants_give_the_same_function_and_gradient(how):
     params = base.init(jax.random.key(0), obs)["params"]
     assert jax.tree.structure(params) == jax.tree.structure(other.init(jax.random.key(0), obs)["params"])
 
-    def out(net, p):
-        dist, v, c = net.apply({"params": p}, obs)
-        return dist.alpha.sum() + (v * obs[:, 20]).sum() + (c * obs[:, 40]).sum()
-
-    np.testing.assert_array_equal(out(other, params), out(base, params))
-    ga, gb = (jax.jit(jax.grad(lambda p, n=n: out(n, p)))(params) for n in (base, other))
-    enc = ga["encoder"]
+    np.testing.assert_array_equal(_probe(other, params, obs), _probe(base, params, obs))
+    enc = _assert_same_gradients(base, other, params, obs, atol=1e-6)["encoder"]
     assert all(float(jnp.abs(enc[k]["bias"]).max()) > 0 for k in ("conv1", "conv2", "dsc3_depthwise", "embed"))
-    for a, b in zip(jax.tree.leaves(ga), jax.tree.leaves(gb), strict=True):
-        np.testing.assert_allclose(b, a, rtol=1e-4, atol=1e-6)
 
 
 @pytest.mark.parametrize(
@@ -251,10 +252,6 @@ def test_batch_last_layout_computes_the_same_function_with_the_same_params(dsc, 
         dist, v, c = net.apply({"params": p}, obs)
         return dist.alpha, dist.beta, v, c
 
-    def out(net, p):
-        alpha, _, v, c = outputs(net, p)
-        return alpha.sum() + (v * obs[:, 20]).sum() + (c * obs[:, 40]).sum()
-
     for dtype in ("float32", "bfloat16"):
         first, last = (
             ActorCritic(NetworkConfig(dsc=dsc, conv_impl=impl, compute_dtype=dtype, layout=x)) for x in ("nhwc", layout)
@@ -267,10 +264,8 @@ def test_batch_last_layout_computes_the_same_function_with_the_same_params(dsc, 
             atol = 1e-5 if dtype == "float32" else 1e-2 * float(jnp.abs(a).max())
             np.testing.assert_allclose(b, a, rtol=1e-5 if dtype == "float32" else 0, atol=atol)
         if dtype == "float32":
-            ga, gb = (jax.jit(jax.grad(lambda p, n=n: out(n, p)))(params) for n in (first, last))
+            ga = _assert_same_gradients(first, last, params, obs, atol=1e-5)
             assert float(jnp.abs(ga["encoder"]["conv2"]["kernel"]).max()) > 0
-            for a, b in zip(jax.tree.leaves(ga), jax.tree.leaves(gb), strict=True):
-                np.testing.assert_allclose(b, a, rtol=1e-4, atol=1e-5)
 
 
 def test_batch_last_layout_rejects_the_lowerings_it_does_not_have():

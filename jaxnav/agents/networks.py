@@ -204,11 +204,12 @@ def _toeplitz_kernel(kernel: jax.Array, kh: int, kw: int, stride: tuple[int, int
     return jnp.einsum("hiu,ifg->hfug", a, f).reshape(h_in * f.shape[1], -1)
 
 
-def _az_patches(x: jax.Array, kh: int, sh: int) -> jax.Array:
-    """[B, H, F] -> [B, ceil(H / sh), kh * F]: circular azimuth patches of a folded tensor."""
-    ho = -(-x.shape[1] // sh)
-    x = _circular_pad(x, kh // 2, 1)
-    return jnp.concatenate([_strided(x, i, ho, sh, 1) for i in range(kh)], axis=-1)
+def _az_patches(x: jax.Array, kh: int, sh: int, axis: int = 1, cat: int = -1) -> jax.Array:
+    """Circular azimuth patches of a folded tensor: the kh strided azimuth (`axis`) views,
+    concatenated along `cat` (tap-major). [B, H, F] -> [B, ceil(H / sh), kh * F] by default."""
+    ho = -(-x.shape[axis] // sh)
+    x = _circular_pad(x, kh // 2, axis)
+    return jnp.concatenate([_strided(x, i, ho, sh, axis) for i in range(kh)], axis=cat)
 
 
 def _fold_kernel(kernel: jax.Array, kh: int, kw: int, sw: int, w_in: int, depthwise: bool) -> jax.Array:
@@ -241,17 +242,22 @@ def from_layout(x: jax.Array, layout: str) -> jax.Array:
     return jnp.transpose(x, tuple(np.argsort(_PERM[layout])))
 
 
+def _axis(layout: str, dim: int) -> int:
+    """Where `layout` holds dimension `dim` of [B, H, W, C] (0: B ... 3: C)."""
+    return _PERM[layout].index(dim)
+
+
 def _dims(x: jax.Array, layout: str) -> tuple[int, int, int, int]:
     """(B, H, W, C) of an activation held in `layout`."""
     if x.ndim != 4:
         raise ValueError(f"a conv layer takes a 4-D activation ({layout}), got shape {x.shape}")
-    return tuple(x.shape[_PERM[layout].index(d)] for d in range(4))
+    return tuple(x.shape[_axis(layout, d)] for d in range(4))
 
 
 def _along_channels(v: jax.Array, layout: str) -> jax.Array:
     """A per-channel vector shaped to broadcast against an activation in `layout`."""
     shape = [1, 1, 1, 1]
-    shape[_PERM[layout].index(3)] = -1
+    shape[_axis(layout, 3)] = -1
     return v.reshape(shape)
 
 
@@ -277,12 +283,10 @@ def _folded_batch_last(x: jax.Array, wf: jax.Array, kh: int, sh: int, cout: int,
     b, h, w, c = _dims(x, layout)
     ho = -(-h // sh)
     if layout == "hwcn":
-        xf = _circular_pad(x.reshape(h, w * c, b), kh // 2, 0)
-        p = jnp.concatenate([_strided(xf, i, ho, sh, 0) for i in range(kh)], axis=1)  # [Ho, K, B]
+        p = _az_patches(x.reshape(h, w * c, b), kh, sh, axis=0, cat=1)  # [Ho, K, B]
         return _per_row_gemm(wf, p).reshape(ho, -1, cout, b)
-    xf = _circular_pad(x.reshape(w * c, h, b), kh // 2, 1)
-    p = jnp.stack([_strided(xf, i, ho, sh, 1) for i in range(kh)]).reshape(kh * w * c, ho * b)
-    return _contract_first(wf, p).reshape(-1, cout, ho, b)
+    p = _az_patches(x.reshape(w * c, h, b), kh, sh, axis=1, cat=0)  # [K, Ho, B]
+    return _contract_first(wf, p.reshape(-1, ho * b)).reshape(-1, cout, ho, b)
 
 
 def _pointwise_batch_last(x: jax.Array, kernel: jax.Array, layout: str) -> jax.Array:
@@ -354,8 +358,7 @@ class DepthwiseConv(nn.Module):
                 wf = _fold_kernel(w, kh, kw, sw, wd, depthwise=True)
                 y = _folded_batch_last(x, wf, kh, sh, c, self.layout)
             else:
-                axes = (_PERM[self.layout].index(1), _PERM[self.layout].index(2))
-                taps_x = _shifted(x, self.kernel, self.stride, axes)
+                taps_x = _shifted(x, self.kernel, self.stride, (_axis(self.layout, 1), _axis(self.layout, 2)))
                 y = sum(v * _along_channels(w[t], self.layout) for t, v in enumerate(taps_x))
             return _plus_channels(y, b, self.layout)
         if self.folded:

@@ -2,38 +2,38 @@
 # One GPU command (about 7 min, #5's next step), JSON into $OUT, cheapest-to-most-informative
 # first so that a cut-short call still returns the A/Bs. Session 36 (one H200) split an iteration
 # kernel by kernel: the update's network was 57% of the kernel time, the encoder's sums over the
-# batch in the backward 26%. Session 37 tried summing the bias gradients on the tensor cores
-# (`network.bias_grad=matmul`, 0.96x: rejected) and added two batch-last `network.layout`s for
-# the conv stack, `hwcn` and `wchn` (CPU-tested, same function). This script A/Bs them:
-# 1. the update alone for nhwc, hwcn and wchn, `hybrid` bf16, and `folded` bf16 with wchn
-#    (benchmarks.network_variants, about 90 s);
+# batch in the backward 26% (conv1 + conv2's bias sums 28 of 193 ms). Rejected since: a separate
+# ones-product for the bias sums (0.96x, session 37) and the batch-last layouts (wchn 0.61x, hwcn
+# 0.90x, session 38). Session 38 added `network.bias_grad=gemm` (the standard convs' bias as one
+# more row of their matmul weight: its gradient comes out of the weight-gradient GEMM, no
+# reduction; CPU-tested, same function). This script A/Bs it:
+# 1. the update alone, `hybrid` bf16 with and without gemm (benchmarks.network_variants, ~50 s);
 # 2. training throughput of the paper config in fresh processes on one card, alternating:
-#    default (nhwc), wchn, hwcn, default again (two fresh runs of one setting spread up to 3.6%
-#    in session 36);
-# 3. the kernel profile with layout=wchn and XLA's command buffers off (inside a CUDA graph
-#    kernels lose their sources), to set beside session 36's prof_paper_nocmdbuf.json;
+#    default, gemm, default, gemm (two fresh runs of one setting spread up to 3.6%);
+# 3. the kernel profile with gemm and XLA's command buffers off (inside a CUDA graph kernels
+#    lose their sources), to set beside session 36's prof_paper_nocmdbuf.json;
 # 4. (not with QUICK=1) the env alone at 16,384 envs (#5's 10M target).
-# QUICK=1: parts 1-3 (the timeouts add up to 580 s; in session 37 parts 1-3 of the bias A/B took
-# 323 s). All parts: 660 s of timeouts, more than one device command may take (600 s): run it
-# only with time to spare. The working tree plus .whl/ must stay under the device's 64 MiB.
+# QUICK=1: parts 1-3 (the timeouts add up to 550 s; in session 38 the layout A/B's parts 1-3
+# took 425 s). All parts: 630 s of timeouts, more than one device command may take (600 s): run
+# it only with time to spare. The working tree plus .whl/ must stay under the device's 64 MiB.
 set -o pipefail
 OUT=${OUT:-/tmp/jaxnav_out}
 mkdir -p "$OUT"
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader
 git log --oneline -1
 t=$(date +%s)
-timeout 120 python -m benchmarks.network_variants \
-  --variants hybrid-bf16 hybrid-bf16:hwcn hybrid-bf16:wchn folded-bf16:wchn --json "$OUT/update_layout.json"
+timeout 90 python -m benchmarks.network_variants \
+  --variants hybrid-bf16 hybrid-bf16:gemm --json "$OUT/update_gemm.json"
 echo "[profile] update alone done after $(( $(date +%s) - t )) s"
 TT="python -m benchmarks.train_throughput --config configs/paper.yaml --iterations 3 --reps 3"
 timeout 85 $TT --json "$OUT/tt_default_1.json"
-timeout 85 $TT --json "$OUT/tt_wchn.json" network.layout=wchn
-timeout 85 $TT --json "$OUT/tt_hwcn.json" network.layout=hwcn
+timeout 85 $TT --json "$OUT/tt_gemm_1.json" network.bias_grad=gemm
 timeout 85 $TT --json "$OUT/tt_default_2.json"
+timeout 85 $TT --json "$OUT/tt_gemm_2.json" network.bias_grad=gemm
 echo "[profile] A/Bs done after $(( $(date +%s) - t )) s"
 PROF="python -m benchmarks.profile_kernels --config configs/paper.yaml --iterations 2"
-XLA_FLAGS=--xla_gpu_enable_command_buffer= timeout 120 $PROF --top 45 --json "$OUT/prof_wchn_nocmdbuf.json" \
-  network.layout=wchn
+XLA_FLAGS=--xla_gpu_enable_command_buffer= timeout 120 $PROF --top 45 --json "$OUT/prof_gemm_nocmdbuf.json" \
+  network.bias_grad=gemm
 echo "[profile] kernels done after $(( $(date +%s) - t )) s"
 [ -n "$QUICK" ] && { echo "[profile] done after $(( $(date +%s) - t )) s"; exit 0; }
 timeout 80 python -m benchmarks.env_throughput --num-envs 16384 --variants env --steps 100 --json "$OUT/env16k.json"

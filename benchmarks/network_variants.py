@@ -11,7 +11,7 @@ standard convs, shifted depthwise convs), `dense` / `dense-bf16` (each standard 
 the flattened grid with its Toeplitz matrix, depthwise as in `hybrid`), `flax-conv` (flax nn.Conv with
 feature_group_count for the depthwise layers),
 `mlp` (an MLP of about the same parameter count: the ceiling). A conv variant may end in
-`:f32` or `:matmul`, the encoder's `network.bias_grad` (e.g. `hybrid-bf16:matmul`), and in
+`:gemm`, the standard convs' `network.bias_grad` (e.g. `hybrid-bf16:gemm`), and in
 `:hwcn` or `:wchn`, a batch-last `network.layout` (e.g. `hybrid-bf16:wchn`).
 """
 

@@ -195,37 +195,48 @@ def test_encoder_dense_is_flax_dense_with_the_same_params():
         np.testing.assert_array_equal(ours.apply(p, x), theirs.apply(q, x))
 
 
-@pytest.mark.parametrize("n", [1, 37, 64])
-def test_bias_sums_of_the_backward_match_numpy(n):
-    """`_sum_to_last`'s two ways sum a cotangent over all but its last axis (n not a multiple of
-    the 16 partial sums included), in float32 for a bfloat16 input."""
-    from jaxnav.agents.networks import _sum_to_last
-
-    g = jax.random.normal(jax.random.key(2), (n, 3, 2, 5))
-    want = np.asarray(g, np.float64).sum(axis=(0, 1, 2))
-    for how in ("f32", "matmul"):
-        np.testing.assert_allclose(_sum_to_last(g, how), want, rtol=1e-5, atol=1e-5)
-        got = _sum_to_last(g.astype(jnp.bfloat16), how)
-        assert got.dtype == jnp.float32
-        ref = np.asarray(g.astype(jnp.bfloat16), np.float64).sum(axis=(0, 1, 2))
-        np.testing.assert_allclose(got, ref, rtol=1e-5, atol=1e-4)
-        np.testing.assert_allclose(_sum_to_last(g[0, 0, 0], how), g[0, 0, 0])  # unbatched
+def _random_biases(params, key):
+    """params with every bias drawn from N(0, 0.3^2) (they start at zero)."""
+    flat, tree = jax.tree_util.tree_flatten_with_path(params)
+    keys = jax.random.split(key, len(flat))
+    draw = [p[-1].key == "bias" for p, _ in flat]
+    leaves = [0.3 * jax.random.normal(k, x.shape) if d else x for k, d, (_, x) in zip(keys, draw, flat, strict=True)]
+    return jax.tree.unflatten(tree, leaves)
 
 
-@pytest.mark.parametrize("how", ["f32", "matmul"])
-def test_bias_grad_variants_give_the_same_function_and_gradient(how):
-    """`network.bias_grad` changes only how the backward sums the encoder's bias gradients: the
-    paper network's outputs are identical and its gradients agree with jax's own."""
+@pytest.mark.parametrize(
+    ("dsc", "impl"),
+    [
+        (True, "hybrid"),  # the paper config's lowering: conv1 and conv2 folded
+        (True, "shifted"),
+        (True, "dense"),
+        # Standard convs at layers 3-4 (strides (1, 2) and (3, 2): two and one output elevations).
+        pytest.param(False, "folded", marks=pytest.mark.slow),
+    ],
+)
+def test_bias_grad_gemm_gives_the_same_function_and_gradient(dsc, impl):
+    """`network.bias_grad="gemm"` (a standard conv's bias as one more row of its matmul weight)
+    changes how the backward gets the bias gradients, not the function: the same parameters,
+    outputs and gradients as `y + b` in float32, the outputs to rounding in bfloat16. The biases
+    are drawn at random: at their zero init a misplaced bias row would not show."""
     from jaxnav.agents.networks import ActorCritic
 
-    base, other = (ActorCritic(NetworkConfig(conv_impl="hybrid", bias_grad=h)) for h in ("autodiff", how))
-    obs = jax.random.uniform(jax.random.key(1), (37, 157))  # not a multiple of the 16 partial sums
-    params = base.init(jax.random.key(0), obs)["params"]
-    assert jax.tree.structure(params) == jax.tree.structure(other.init(jax.random.key(0), obs)["params"])
-
-    np.testing.assert_array_equal(_probe(other, params, obs), _probe(base, params, obs))
-    enc = _assert_same_gradients(base, other, params, obs, atol=1e-6)["encoder"]
-    assert all(float(jnp.abs(enc[k]["bias"]).max()) > 0 for k in ("conv1", "conv2", "dsc3_depthwise", "embed"))
+    obs = jax.random.uniform(jax.random.key(1), (37, 157))
+    for dtype in ("float32", "bfloat16"):
+        base, other = (
+            ActorCritic(NetworkConfig(dsc=dsc, conv_impl=impl, compute_dtype=dtype, bias_grad=h))
+            for h in ("autodiff", "gemm")
+        )
+        params = base.init(jax.random.key(0), obs)["params"]
+        assert jax.tree.structure(params) == jax.tree.structure(other.init(jax.random.key(0), obs)["params"])
+        params = _random_biases(params, jax.random.key(3))
+        a, b = (jax.jit(lambda p, n=n: _probe(n, p, obs))(params) for n in (base, other))
+        np.testing.assert_allclose(b, a, rtol=1e-5 if dtype == "float32" else 1e-2)
+        if dtype == "float32":
+            enc = _assert_same_gradients(base, other, params, obs, atol=1e-5)["encoder"]
+            convs = [k for k in enc if k.startswith("conv")]
+            assert len(convs) == (2 if dsc else 4)
+            assert all(float(jnp.abs(enc[k]["bias"]).max()) > 0 for k in convs)
 
 
 @pytest.mark.parametrize(
@@ -273,8 +284,10 @@ def test_batch_last_layout_rejects_the_lowerings_it_does_not_have():
 
     with pytest.raises(ConfigError, match=r"NetworkConfig.conv_impl='shifted'.*layout='hwcn'.*'folded', 'hybrid'"):
         NetworkConfig(conv_impl="shifted", layout="hwcn")
-    with pytest.raises(ConfigError, match=r"NetworkConfig.bias_grad='matmul'.*must be 'autodiff'"):
-        NetworkConfig(conv_impl="hybrid", layout="hwcn", bias_grad="matmul")
+    with pytest.raises(ConfigError, match=r"NetworkConfig.bias_grad='gemm'.*must be 'autodiff'"):
+        NetworkConfig(conv_impl="hybrid", layout="hwcn", bias_grad="gemm")
+    with pytest.raises(ConfigError, match=r"bias_grad='matmul' is not allowed"):
+        NetworkConfig(bias_grad="matmul")
     with pytest.raises(ConfigError, match=r"NetworkConfig.conv_impl='dense'.*layout='wchn'"):
         NetworkConfig(conv_impl="dense", layout="wchn")
     with pytest.raises(ConfigError, match=r"layout='nchw' is not allowed"):

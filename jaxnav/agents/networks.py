@@ -63,13 +63,15 @@ class NetworkConfig:
     # comparing trainers with brax's MLP PPO (benchmarks/vs_brax.py).
     encoder: str = param("conv", choices=("conv", "mlp"))
     mlp_hidden: int = param(336, lo=1, hi=8192, doc="hidden width of the mlp encoder")
-    # How the backward pass sums the encoder's bias gradients over the batch (same parameters,
-    # same function; see `add_bias`). "autodiff" is jax's own (a reduction in the compute dtype);
-    # "f32" the same reduction accumulated in float32; "matmul" a product with a block of ones on
-    # the tensor cores. Tried because the encoder's bias and tap gradient sums were 26% of an
-    # iteration's kernel time on one H200; "matmul" trained at 0.96x there, "f32" ran the update
-    # at 1.00x, so the default stays (benchmarks/RESULTS.md, sessions 36-37).
-    bias_grad: str = param("autodiff", choices=("autodiff", "f32", "matmul"))
+    # How the standard convs get their bias gradients (same parameters, same function).
+    # "autodiff": y + b, whose backward sums the cotangent over the batch (a reduction in the
+    # compute dtype). "gemm": the bias is one more row of the conv's matmul weight, against a
+    # column of ones appended to its patches (zero-padded to a multiple of 8 for the tensor
+    # cores), so the bias gradient comes out of the weight-gradient GEMM the backward runs
+    # anyway. Tried because the encoder's bias sums were 26% of an iteration's kernel time on one
+    # H200 (conv1 + conv2: 28 of 193 ms); an earlier separate product with a block of ones
+    # trained at 0.96x, a float32 reduction at 1.00x (benchmarks/RESULTS.md, sessions 36-38).
+    bias_grad: str = param("autodiff", choices=("autodiff", "gemm"))
     # Memory layout of the conv stack's activations (same parameters, same function). "nhwc":
     # [B, az, el, C], batch first. Batch last, so that every sum over the batch in the backward
     # (bias and tap gradients) is a reduction over the minor axis and the batch is each GEMM's
@@ -97,50 +99,22 @@ CONV_LAYOUT = (((5, 3), (2, 1)), ((5, 3), (2, 1)), ((5, 3), (1, 2)), ((3, 3), (3
 ACTIVATIONS: dict[str, Callable] = {"elu": nn.elu, "relu": nn.relu, "tanh": nn.tanh, "silu": nn.silu}
 
 
-_ONES_ROWS = 16  # partial sums per product: a one-row product would be rewritten into a reduction
-
-
-def _sum_to_last(g: jax.Array, how: str) -> jax.Array:
-    """Sum of g over all axes but the last, in float32 ("f32": a reduction; "matmul": a block
-    of ones times g over the leading axis on the tensor cores, then a small reduction)."""
-    c = g.shape[-1]
-    if how == "f32" or g.ndim < 2:  # an unbatched cotangent is its own sum
-        return jnp.sum(g.reshape(-1, c), axis=0, dtype=jnp.float32)
-    n = g.shape[0]
-    rows = -(-n // _ONES_ROWS)
-    # Row i of the block sums the leading entries [i * rows, (i + 1) * rows): partial sums, no
-    # repeated work; their total is the sum.
-    block = (jnp.arange(n) // rows == jnp.arange(_ONES_ROWS)[:, None]).astype(g.dtype)
-    # HIGHEST: a float32 product may otherwise run in TF32 on a GPU; bfloat16 is exact either way.
-    precision = jax.lax.Precision.HIGHEST if g.dtype == jnp.float32 else None
-    partial = jnp.dot(block, g.reshape(n, -1), precision=precision, preferred_element_type=jnp.float32)
-    return partial.reshape(-1, c).sum(axis=0)
-
-
 def _plus(y: jax.Array, bias: jax.Array) -> jax.Array:
+    """y + bias (over y's last axis, in y's dtype)."""
     return y + bias.astype(y.dtype)
 
 
-@functools.partial(jax.custom_vjp, nondiff_argnums=(2,))
-def _add_bias_custom(y: jax.Array, bias: jax.Array, how: str) -> jax.Array:
-    return _plus(y, bias)
+_K_ALIGN = 8  # the biased GEMM's K, padded to a multiple: bfloat16 tensor-core operands want 16 bytes
 
 
-def _add_bias_fwd(y, bias, how):
-    return _plus(y, bias), bias  # the bias only for its dtype
-
-
-def _add_bias_bwd(how, bias, g):
-    return g, _sum_to_last(g, how).astype(bias.dtype)
-
-
-_add_bias_custom.defvjp(_add_bias_fwd, _add_bias_bwd)
-
-
-def add_bias(y: jax.Array, bias: jax.Array, how: str = "autodiff") -> jax.Array:
-    """y + bias (over y's last axis, in y's dtype); `how` picks the backward's bias sum
-    (`NetworkConfig.bias_grad`)."""
-    return _plus(y, bias) if how == "autodiff" else _add_bias_custom(y, bias, how)
+def _with_bias_row(x: jax.Array, w: jax.Array, bias: jax.Array, reps: int) -> tuple[jax.Array, jax.Array]:
+    """[x, 1, 0, ...] and [w; tile(bias, reps); 0; ...]: their product is x @ w plus the bias
+    repeated `reps` times along w's columns, and its weight gradient holds the bias gradient
+    (`NetworkConfig.bias_grad="gemm"`)."""
+    lead, pad = x.shape[:-1], -(x.shape[-1] + 1) % _K_ALIGN
+    x = jnp.concatenate([x, jnp.ones((*lead, 1), x.dtype), jnp.zeros((*lead, pad), x.dtype)], axis=-1)
+    row = jnp.tile(bias.astype(w.dtype), reps)[None]
+    return x, jnp.concatenate([w, row, jnp.zeros((pad, w.shape[-1]), w.dtype)], axis=0)
 
 
 def _circular_pad(x: jax.Array, p: int, axis: int) -> jax.Array:
@@ -308,7 +282,7 @@ class Conv(nn.Module):
     stride: tuple[int, int]
     dtype: jnp.dtype = jnp.float32
     lowering: str = "shifted"  # "shifted", "folded" or "dense"
-    bias_grad: str = "autodiff"
+    bias_grad: str = "autodiff"  # or "gemm": the bias as a row of the matmul weight (`NetworkConfig.bias_grad`)
     layout: str = "nhwc"  # of x and the output (`NetworkConfig.layout`; batch-last: "folded" only)
 
     @nn.compact
@@ -323,16 +297,22 @@ class Conv(nn.Module):
                 raise ValueError(f"Conv: layout {self.layout!r} needs lowering='folded', got {self.lowering!r}")
             wf = _fold_kernel(kernel, kh, kw, sw, w, depthwise=False).astype(self.dtype)
             return _plus_channels(_folded_batch_last(x, wf, kh, sh, self.features, self.layout), bias, self.layout)
+        gemm = self.bias_grad == "gemm"
+
+        def product(p: jax.Array, wt: jax.Array) -> jax.Array:
+            # wt's columns hold (positions, features), features minor: the bias repeats per position.
+            return jnp.matmul(*_with_bias_row(p, wt, bias, wt.shape[-1] // self.features)) if gemm else p @ wt
+
+        ho, wo = -(-h // sh), -(-w // sw)
         if self.lowering == "dense":
-            y = x.reshape(b, -1) @ _toeplitz_kernel(kernel, kh, kw, self.stride, h, w).astype(self.dtype)
-            y = y.reshape(b, -(-h // sh), -(-w // sw), self.features)
+            y = product(x.reshape(b, -1), _toeplitz_kernel(kernel, kh, kw, self.stride, h, w).astype(self.dtype))
+            y = y.reshape(b, ho, wo, self.features)
         elif self.lowering == "shifted":
-            y = jnp.concatenate(_shifted(x, self.kernel, self.stride), axis=-1) @ kernel.astype(self.dtype)
+            y = product(jnp.concatenate(_shifted(x, self.kernel, self.stride), axis=-1), kernel.astype(self.dtype))
         else:
             wf = _fold_kernel(kernel, kh, kw, sw, w, depthwise=False).astype(self.dtype)
-            y = _az_patches(x.reshape(b, h, w * c), kh, sh) @ wf
-            y = y.reshape(b, y.shape[1], -1, self.features)
-        return add_bias(y, bias, self.bias_grad)
+            y = product(_az_patches(x.reshape(b, h, w * c), kh, sh), wf).reshape(b, ho, wo, self.features)
+        return y if gemm else _plus(y, bias)
 
 
 class DepthwiseConv(nn.Module):
@@ -342,7 +322,6 @@ class DepthwiseConv(nn.Module):
     stride: tuple[int, int]
     dtype: jnp.dtype = jnp.float32
     folded: bool = False
-    bias_grad: str = "autodiff"
     layout: str = "nhwc"  # of x and the output (`NetworkConfig.layout`)
 
     @nn.compact
@@ -366,15 +345,14 @@ class DepthwiseConv(nn.Module):
             y = y.reshape(bsz, y.shape[1], -1, c)
         else:
             y = sum(v * w[t] for t, v in enumerate(_shifted(x, self.kernel, self.stride)))
-        return add_bias(y, b, self.bias_grad)
+        return _plus(y, b)
 
 
 class Dense(nn.Module):
-    """`nn.Dense` (same parameters, names and initialisation) with `add_bias`'s backward."""
+    """`nn.Dense` (same parameters, names and initialisation); in a batch-last layout a 1x1 conv."""
 
     features: int
     dtype: jnp.dtype = jnp.float32
-    bias_grad: str = "autodiff"
     layout: str = "nhwc"  # "nhwc": features last, any leading axes; else a 1x1 conv in that layout
 
     @nn.compact
@@ -386,7 +364,7 @@ class Dense(nn.Module):
             y = _pointwise_batch_last(x.astype(self.dtype), kernel.astype(self.dtype), self.layout)
             return _plus_channels(y, bias, self.layout)
         y = jax.lax.dot_general(x.astype(self.dtype), kernel.astype(self.dtype), (((x.ndim - 1,), (0,)), ((), ())))
-        return add_bias(y, bias, self.bias_grad)
+        return _plus(y, bias)
 
 
 class LidarEncoder(nn.Module):
@@ -399,7 +377,7 @@ class LidarEncoder(nn.Module):
     def __call__(self, scan: jax.Array) -> jax.Array:
         act = ACTIVATIONS[self.cfg.activation]
         dt = jnp.dtype(self.cfg.compute_dtype)
-        dense = functools.partial(Dense, dtype=dt, bias_grad=self.cfg.bias_grad)
+        dense = functools.partial(Dense, dtype=dt)
         if self.cfg.encoder == "mlp":
             x = act(dense(self.cfg.mlp_hidden, name="hidden")(scan.reshape(*scan.shape[:-2], -1)))
         else:
@@ -411,18 +389,18 @@ class LidarEncoder(nn.Module):
         # The standard convs' lowering; "hybrid" folds them, only "folded" folds the depthwise ones.
         lowering = {"hybrid": "folded"}.get(self.cfg.conv_impl, self.cfg.conv_impl)
         folded_dw = self.cfg.conv_impl == "folded"
-        bg = self.cfg.bias_grad
         layout, lead = self.cfg.layout, x.shape[:-3]
         if layout != "nhwc":  # the batch last through the whole stack
             x = to_layout(x.reshape(-1, *x.shape[-3:]), layout)
-        kw = dict(dtype=dt, bias_grad=bg, layout=layout)
+        kw = dict(dtype=dt, layout=layout)
         for i, ((kernel, stride), ch) in enumerate(zip(CONV_LAYOUT, self.cfg.conv_channels, strict=True)):
             if i >= 2 and self.cfg.dsc:
                 name = f"dsc{i + 1}_depthwise"
                 x = DepthwiseConv(kernel, stride, folded=folded_dw, name=name, **kw)(x)
                 x = Dense(ch, name=f"dsc{i + 1}_pointwise", **kw)(x)
             else:
-                x = Conv(ch, kernel, stride, lowering=lowering, name=f"conv{i + 1}", **kw)(x)
+                conv = functools.partial(Conv, lowering=lowering, bias_grad=self.cfg.bias_grad)
+                x = conv(ch, kernel, stride, name=f"conv{i + 1}", **kw)(x)
             x = act(x)
         if layout != "nhwc":  # back to [..., H * W * C] in the nhwc flattening order
             return from_layout(x, layout).reshape(*lead, -1)

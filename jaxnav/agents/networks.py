@@ -110,7 +110,8 @@ _K_ALIGN = 8  # the biased GEMM's K, padded to a multiple: bfloat16 tensor-core 
 def _with_bias_row(x: jax.Array, w: jax.Array, bias: jax.Array, reps: int) -> tuple[jax.Array, jax.Array]:
     """[x, 1, 0, ...] and [w; tile(bias, reps); 0; ...]: their product is x @ w plus the bias
     repeated `reps` times along w's columns, and its weight gradient holds the bias gradient
-    (`NetworkConfig.bias_grad="gemm"`)."""
+    (`NetworkConfig.bias_grad="gemm"`). The bias enters at the product's precision: rounded
+    to bfloat16 in bfloat16 (as in `y + b`), to TF32 where a GPU runs float32 products so."""
     lead, pad = x.shape[:-1], -(x.shape[-1] + 1) % _K_ALIGN
     x = jnp.concatenate([x, jnp.ones((*lead, 1), x.dtype), jnp.zeros((*lead, pad), x.dtype)], axis=-1)
     row = jnp.tile(bias.astype(w.dtype), reps)[None]

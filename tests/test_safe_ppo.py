@@ -181,7 +181,7 @@ def test_conv_lowerings_compute_the_same_function_with_the_same_params(dsc, impl
 
 
 def test_encoder_dense_is_flax_dense_with_the_same_params():
-    """The encoder's own `Dense` (for `bias_grad`) initialises and computes as `nn.Dense`."""
+    """The encoder's own `Dense` (for the batch-last layouts) initialises and computes as `nn.Dense`."""
     import flax.linen as nn
 
     from jaxnav.agents.networks import Dense
@@ -193,6 +193,38 @@ def test_encoder_dense_is_flax_dense_with_the_same_params():
         for a, b in zip(jax.tree.leaves(p), jax.tree.leaves(q), strict=True):
             np.testing.assert_array_equal(a, b)
         np.testing.assert_array_equal(ours.apply(p, x), theirs.apply(q, x))
+
+
+def _all_eqns(jaxpr):
+    """The equations of a jaxpr and of every jaxpr nested in them (jit, custom rules)."""
+    for e in jaxpr.eqns:
+        yield e
+        for v in e.params.values():
+            for sub in v if isinstance(v, tuple | list) else (v,):
+                inner = getattr(sub, "jaxpr", sub)
+                if hasattr(inner, "eqns"):
+                    yield from _all_eqns(inner)
+
+
+@pytest.mark.parametrize("lowering", ["folded", "shifted", "dense"])
+def test_bias_grad_gemm_leaves_no_bias_sum_over_the_batch(lowering):
+    """What gemm is for: the backward of a `Conv` with `bias_grad="gemm"` has no reduction over
+    the batch axis (its bias gradient is part of the weight-gradient product); `y + b`'s has."""
+    from jaxnav.agents.networks import Conv
+
+    batch = 11  # no other axis of the program has this size
+    x = jax.random.normal(jax.random.key(0), (batch, 36, 4, 2))
+
+    def batch_sums(how):
+        conv = Conv(16, (5, 3), (2, 1), lowering=lowering, bias_grad=how)
+        params = conv.init(jax.random.key(1), x)
+        r = jax.random.normal(jax.random.key(2), conv.apply(params, x).shape)
+        jaxpr = jax.make_jaxpr(jax.grad(lambda p: jnp.vdot(conv.apply(p, x), r)))(params)
+        eqns = [e for e in _all_eqns(jaxpr.jaxpr) if e.primitive.name == "reduce_sum"]
+        return [e for e in eqns if 0 in e.params["axes"] and e.invars[0].aval.shape[0] == batch]
+
+    assert batch_sums("autodiff")
+    assert not batch_sums("gemm")
 
 
 def _random_biases(params, key):
@@ -212,6 +244,7 @@ def _random_biases(params, key):
         (True, "dense"),
         # Standard convs at layers 3-4 (strides (1, 2) and (3, 2): two and one output elevations).
         pytest.param(False, "folded", marks=pytest.mark.slow),
+        pytest.param(False, "dense", marks=pytest.mark.slow),
     ],
 )
 def test_bias_grad_gemm_gives_the_same_function_and_gradient(dsc, impl):
@@ -288,6 +321,8 @@ def test_batch_last_layout_rejects_the_lowerings_it_does_not_have():
         NetworkConfig(conv_impl="hybrid", layout="hwcn", bias_grad="gemm")
     with pytest.raises(ConfigError, match=r"bias_grad='matmul' is not allowed"):
         NetworkConfig(bias_grad="matmul")
+    with pytest.raises(ConfigError, match=r"NetworkConfig.bias_grad='gemm'.*encoder='mlp'.*must be 'autodiff'"):
+        NetworkConfig(encoder="mlp", bias_grad="gemm")
     with pytest.raises(ConfigError, match=r"NetworkConfig.conv_impl='dense'.*layout='wchn'"):
         NetworkConfig(conv_impl="dense", layout="wchn")
     with pytest.raises(ConfigError, match=r"layout='nchw' is not allowed"):

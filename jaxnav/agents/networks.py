@@ -70,7 +70,8 @@ class NetworkConfig:
     # cores), so the bias gradient comes out of the weight-gradient GEMM the backward runs
     # anyway. Tried because the encoder's bias sums were 26% of an iteration's kernel time on one
     # H200 (conv1 + conv2: 28 of 193 ms); an earlier separate product with a block of ones
-    # trained at 0.96x, a float32 reduction at 1.00x (benchmarks/RESULTS.md, sessions 36-38).
+    # trained at 0.96x, a float32 reduction ran the update at 1.00x (benchmarks/RESULTS.md,
+    # sessions 36-38). Conv encoder only.
     bias_grad: str = param("autodiff", choices=("autodiff", "gemm"))
     # Memory layout of the conv stack's activations (same parameters, same function). "nhwc":
     # [B, az, el, C], batch first. Batch last, so that every sum over the batch in the backward
@@ -86,6 +87,11 @@ class NetworkConfig:
             raise ConfigError(
                 f"NetworkConfig.conv_impl={self.conv_impl!r} is not allowed with layout={self.layout!r}: "
                 "must be one of 'folded', 'hybrid'"
+            )
+        if self.encoder == "mlp" and self.bias_grad != "autodiff":
+            raise ConfigError(
+                f"NetworkConfig.bias_grad={self.bias_grad!r} is not allowed with encoder='mlp' (it has no convs): "
+                "must be 'autodiff'"
             )
         if self.layout != "nhwc" and self.bias_grad != "autodiff":
             raise ConfigError(
@@ -301,8 +307,11 @@ class Conv(nn.Module):
         gemm = self.bias_grad == "gemm"
 
         def product(p: jax.Array, wt: jax.Array) -> jax.Array:
+            if not gemm:
+                return p @ wt
             # wt's columns hold (positions, features), features minor: the bias repeats per position.
-            return jnp.matmul(*_with_bias_row(p, wt, bias, wt.shape[-1] // self.features)) if gemm else p @ wt
+            p, wt = _with_bias_row(p, wt, bias, reps=wt.shape[-1] // self.features)
+            return p @ wt
 
         ho, wo = -(-h // sh), -(-w // sw)
         if self.lowering == "dense":
@@ -394,13 +403,13 @@ class LidarEncoder(nn.Module):
         if layout != "nhwc":  # the batch last through the whole stack
             x = to_layout(x.reshape(-1, *x.shape[-3:]), layout)
         kw = dict(dtype=dt, layout=layout)
+        conv = functools.partial(Conv, lowering=lowering, bias_grad=self.cfg.bias_grad)
         for i, ((kernel, stride), ch) in enumerate(zip(CONV_LAYOUT, self.cfg.conv_channels, strict=True)):
             if i >= 2 and self.cfg.dsc:
                 name = f"dsc{i + 1}_depthwise"
                 x = DepthwiseConv(kernel, stride, folded=folded_dw, name=name, **kw)(x)
                 x = Dense(ch, name=f"dsc{i + 1}_pointwise", **kw)(x)
             else:
-                conv = functools.partial(Conv, lowering=lowering, bias_grad=self.cfg.bias_grad)
                 x = conv(ch, kernel, stride, name=f"conv{i + 1}", **kw)(x)
             x = act(x)
         if layout != "nhwc":  # back to [..., H * W * C] in the nhwc flattening order

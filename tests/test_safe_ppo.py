@@ -321,8 +321,6 @@ def test_batch_last_layout_rejects_the_lowerings_it_does_not_have():
         NetworkConfig(conv_impl="hybrid", layout="hwcn", bias_grad="gemm")
     with pytest.raises(ConfigError, match=r"bias_grad='matmul' is not allowed"):
         NetworkConfig(bias_grad="matmul")
-    with pytest.raises(ConfigError, match=r"NetworkConfig.bias_grad='gemm'.*encoder='mlp'.*must be 'autodiff'"):
-        NetworkConfig(encoder="mlp", bias_grad="gemm")
     with pytest.raises(ConfigError, match=r"NetworkConfig.conv_impl='dense'.*layout='wchn'"):
         NetworkConfig(conv_impl="dense", layout="wchn")
     with pytest.raises(ConfigError, match=r"layout='nchw' is not allowed"):

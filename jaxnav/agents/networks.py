@@ -71,7 +71,8 @@ class NetworkConfig:
     # anyway. Tried because the encoder's bias sums were 26% of an iteration's kernel time on one
     # H200 (conv1 + conv2: 28 of 193 ms); an earlier separate product with a block of ones
     # trained at 0.96x, a float32 reduction ran the update at 1.00x (benchmarks/RESULTS.md,
-    # sessions 36-38). Conv encoder only.
+    # sessions 36-38). Like conv_impl, no effect with encoder="mlp" (so that a config setting it
+    # can still be run with the dense encoder).
     bias_grad: str = param("autodiff", choices=("autodiff", "gemm"))
     # Memory layout of the conv stack's activations (same parameters, same function). "nhwc":
     # [B, az, el, C], batch first. Batch last, so that every sum over the batch in the backward
@@ -87,11 +88,6 @@ class NetworkConfig:
             raise ConfigError(
                 f"NetworkConfig.conv_impl={self.conv_impl!r} is not allowed with layout={self.layout!r}: "
                 "must be one of 'folded', 'hybrid'"
-            )
-        if self.encoder == "mlp" and self.bias_grad != "autodiff":
-            raise ConfigError(
-                f"NetworkConfig.bias_grad={self.bias_grad!r} is not allowed with encoder='mlp' (it has no convs): "
-                "must be 'autodiff'"
             )
         if self.layout != "nhwc" and self.bias_grad != "autodiff":
             raise ConfigError(

@@ -13,6 +13,10 @@
 #   CKPT_EVERY  chunks between checkpoints (default 5: each save blocks about 0.6 s on an H100;
 #            a stopped call and the end of a stage or phase always save)
 #   EPISODES evaluation episodes per density (default 1024)
+#   PHASES   work on at most this many phases in this call (time_to_target --max-phases): with
+#            PHASES=1 the first call ends after the curriculum, and the fine-tune runs whole in
+#            the next call instead of paying a second startup for a split inside it (set it on
+#            the first call only: a call that still has curriculum left would stop after it)
 # Training stops early enough to leave MARGIN s (75) for the last chunk, its checkpoint and the export;
 # the GPU evaluation that follows the last phase may be cut by BUDGET: then evaluate the
 # exported policy elsewhere (python -m jaxnav.evaluate --checkpoint DIR --json FILE).
@@ -38,4 +42,4 @@ echo "$LEFT s left: training stops after $MIN min"
 # shellcheck disable=SC2086  # CONFIGS and EXTRA are word lists
 timeout "$LEFT" python -m benchmarks.time_to_target --quiet --run-dir "$RUN" \
   --stop-after-minutes "$MIN" --episodes "${EPISODES:-1024}" --export "$OUT/ttt_s$SEED.tgz" --json "$OUT/ttt_s$SEED.json" \
-  $CONFIGS seed="$SEED" checkpoint_every="${CKPT_EVERY:-5}" $EXTRA
+  ${PHASES:+--max-phases "$PHASES"} $CONFIGS seed="$SEED" checkpoint_every="${CKPT_EVERY:-5}" $EXTRA

@@ -122,9 +122,14 @@ def _start_precompile(cfg: config_lib.TrainConfig) -> threading.Thread:
 
 
 def train_phases(
-    phases: list[tuple[Path, config_lib.TrainConfig]], stop_after_s: float | None, quiet: bool, ahead: bool = True
+    phases: list[tuple[Path, config_lib.TrainConfig]],
+    stop_after_s: float | None,
+    quiet: bool,
+    ahead: bool = True,
+    max_phases: int | None = None,
 ) -> bool:
-    """Train what is left of every phase; False if the time limit stopped it first.
+    """Train what is left of every phase; False if the time limit, or `max_phases` phases
+    worked on in this call, stopped it first.
 
     With `ahead`, the next phase's chunk compiles in a thread once this one's chunk is compiled
     and training (the host's cores are idle while the device runs a chunk; two compiles at once
@@ -134,11 +139,15 @@ def train_phases(
 
     t0 = time.perf_counter()
     ahead_of: list[threading.Thread] = []  # compiles of a next phase, started by `train`'s hook
+    worked = 0
     try:
         for i, (run, cfg) in enumerate(phases):
             done = done_iterations(run)
             if done >= cfg.num_iterations:
                 continue
+            if max_phases is not None and worked >= max_phases:
+                return False
+            worked += 1
             if done:
                 diff = checkpoint.config_diff(config_lib.to_dict(checkpoint.read_config(run)), config_lib.to_dict(cfg))
                 if diff:
@@ -198,6 +207,13 @@ def main(argv: list[str] | None = None) -> int:
         help="do not compile the next phase while this one trains (default: compile it ahead, through the "
         "persistent compilation cache: $JAX_COMPILATION_CACHE_DIR, else RUN_DIR/jax_cache)",
     )
+    p.add_argument(
+        "--max-phases",
+        type=int,
+        metavar="N",
+        help="work on at most N phases in this call, then stop (run again to go on): ending a call at a "
+        "phase boundary spares the next phase the second startup a split inside it costs",
+    )
     p.add_argument("--json", help="write the result here")
     p.add_argument("--export", metavar="FILE.tgz", help="after training, write every phase's learner state here")
     args = p.parse_args(argv)
@@ -208,6 +224,8 @@ def main(argv: list[str] | None = None) -> int:
             raise ConfigError("give at least one phase config (YAML)")
         if args.episodes < 1:
             raise ConfigError(f"--episodes={args.episodes}: must be at least 1")
+        if args.max_phases is not None and args.max_phases < 1:
+            raise ConfigError(f"--max-phases={args.max_phases}: must be at least 1")
         for t in args.targets:
             if not 0.0 <= t <= 1.0:
                 raise ConfigError(f"--targets {t}: a success rate must be in [0, 1]")
@@ -215,7 +233,7 @@ def main(argv: list[str] | None = None) -> int:
         stop = args.stop_after_minutes * 60 if args.stop_after_minutes else None
         if not cache_dir() and not args.no_ahead:
             jax.config.update("jax_compilation_cache_dir", str(Path(args.run_dir) / "jax_cache"))
-        finished = train_phases(phases, stop, args.quiet, ahead=not args.no_ahead)
+        finished = train_phases(phases, stop, args.quiet, ahead=not args.no_ahead, max_phases=args.max_phases)
     except (ConfigError, FileNotFoundError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

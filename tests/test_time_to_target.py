@@ -101,3 +101,22 @@ def test_the_next_phase_compiled_ahead_is_loaded_from_the_cache(tmp_path):
     assert "cache hit for 'jit_run'" not in log[: log.index("phase 1-finetune")]
     assert "cache hit for 'jit_run'" in phase1
     assert any((run / "jax_cache").iterdir())
+
+
+def test_max_phases_must_be_positive(tmp_path, capsys):
+    assert main(["--run-dir", str(tmp_path / "r"), "--max-phases", "0", "configs/smoke.yaml"]) == 2
+    assert "--max-phases=0: must be at least 1" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_max_phases_ends_a_call_at_a_phase_boundary(tmp_path):
+    """With --max-phases 1 a call finishes the phase it works on and does not start the next;
+    the next call trains that one whole, in one call (one startup)."""
+    args = ["--run-dir", str(tmp_path / "r"), "--quiet", "--episodes", "4", "--targets", "0", "0", "0"]
+    args += ["--max-phases", "1", "configs/smoke.yaml", "configs/smoke.yaml", "total_env_steps=4096"]
+    assert main([*args, "--json", str(tmp_path / "a.json")]) == 3
+    first = json.loads((tmp_path / "a.json").read_text())
+    assert not first["finished"] and [(p["iterations"], p["calls"]) for p in first["phases"]] == [(2, 1)]
+    assert main([*args, "--json", str(tmp_path / "b.json")]) == 0
+    out = json.loads((tmp_path / "b.json").read_text())
+    assert out["finished"] and [(p["iterations"], p["calls"]) for p in out["phases"]] == [(2, 1), (2, 1)]

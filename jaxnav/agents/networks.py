@@ -233,6 +233,8 @@ def _dims(x: jax.Array, layout: str) -> tuple[int, int, int, int]:
 
 def _along_channels(v: jax.Array, layout: str) -> jax.Array:
     """A per-channel vector shaped to broadcast against an activation in `layout`."""
+    if _axis(layout, 3) == 3:  # channels last: numpy broadcasting as it is (the nhwc program unchanged)
+        return v
     shape = [1, 1, 1, 1]
     shape[_axis(layout, 3)] = -1
     return v.reshape(shape)
@@ -253,12 +255,15 @@ def _contract_first(w: jax.Array, x: jax.Array) -> jax.Array:
     return lax.dot_general(w, x, (((0,), (0,)), ((), ())))
 
 
-def _folded_batch_last(x: jax.Array, wf: jax.Array, kh: int, sh: int, cout: int, layout: str) -> jax.Array:
-    """A folded conv ([kh * W * Cin, Wo * Cout] weight, `_fold_kernel`) on a batch-last
-    activation: "hwcn", a GEMM per output azimuth (batched) with the batch as its columns;
-    "wchn", one GEMM of the weight and the [kh * W * Cin, Ho * B] patches."""
+def _folded(x: jax.Array, wf: jax.Array, kh: int, sh: int, cout: int, layout: str) -> jax.Array:
+    """A folded conv ([kh * W * Cin, Wo * Cout] weight, `_fold_kernel`) on an activation in
+    `layout`: "nhwc", the [B, Ho, kh * W * Cin] patches times the weight; "hwcn", a GEMM per
+    output azimuth (batched) with the batch as its columns; "wchn", one GEMM of the weight and
+    the [kh * W * Cin, Ho * B] patches."""
     b, h, w, c = _dims(x, layout)
     ho = -(-h // sh)
+    if layout == "nhwc":
+        return (_az_patches(x.reshape(b, h, w * c), kh, sh) @ wf).reshape(b, ho, -1, cout)
     if layout == "hwcn":
         p = _az_patches(x.reshape(h, w * c, b), kh, sh, axis=0, cat=1)  # [Ho, K, B]
         return _per_row_gemm(wf, p).reshape(ho, -1, cout, b)
@@ -299,7 +304,7 @@ class Conv(nn.Module):
             if self.lowering != "folded":
                 raise ValueError(f"Conv: layout {self.layout!r} needs lowering='folded', got {self.lowering!r}")
             wf = _fold_kernel(kernel, kh, kw, sw, w, depthwise=False).astype(self.dtype)
-            return _plus_channels(_folded_batch_last(x, wf, kh, sh, self.features, self.layout), bias, self.layout)
+            return _plus_channels(_folded(x, wf, kh, sh, self.features, self.layout), bias, self.layout)
         gemm = self.bias_grad == "gemm"
 
         def product(p: jax.Array, wt: jax.Array) -> jax.Array:
@@ -334,24 +339,16 @@ class DepthwiseConv(nn.Module):
     def __call__(self, x: jax.Array) -> jax.Array:
         (kh, kw), (sh, sw) = self.kernel, self.stride
         taps = kh * kw
-        bsz, h, wd, c = _dims(x, self.layout)
+        *_, wd, c = _dims(x, self.layout)
         w = self.param("kernel", nn.initializers.normal(np.sqrt(1.0 / taps)), (taps, c)).astype(self.dtype)
         b = self.param("bias", nn.initializers.zeros, (c,))
         x = x.astype(self.dtype)
-        if self.layout != "nhwc":
-            if self.folded:
-                wf = _fold_kernel(w, kh, kw, sw, wd, depthwise=True)
-                y = _folded_batch_last(x, wf, kh, sh, c, self.layout)
-            else:
-                taps_x = _shifted(x, self.kernel, self.stride, (_axis(self.layout, 1), _axis(self.layout, 2)))
-                y = sum(v * _along_channels(w[t], self.layout) for t, v in enumerate(taps_x))
-            return _plus_channels(y, b, self.layout)
         if self.folded:
-            y = _az_patches(x.reshape(bsz, h, wd * c), kh, sh) @ _fold_kernel(w, kh, kw, sw, wd, depthwise=True)
-            y = y.reshape(bsz, y.shape[1], -1, c)
+            y = _folded(x, _fold_kernel(w, kh, kw, sw, wd, depthwise=True), kh, sh, c, self.layout)
         else:
-            y = sum(v * w[t] for t, v in enumerate(_shifted(x, self.kernel, self.stride)))
-        return _plus(y, b)
+            taps_x = _shifted(x, self.kernel, self.stride, (_axis(self.layout, 1), _axis(self.layout, 2)))
+            y = sum(v * _along_channels(w[t], self.layout) for t, v in enumerate(taps_x))
+        return _plus_channels(y, b, self.layout)
 
 
 class Dense(nn.Module):

@@ -13,6 +13,7 @@
 # 3. the kernel profile with gemm and XLA's command buffers off (inside a CUDA graph kernels
 #    lose their sources), to set beside session 36's prof_paper_nocmdbuf.json;
 # 4. (not with QUICK=1) the env alone at 16,384 envs (#5's 10M target).
+# NOPROF=1: parts 1-2 only (430 s of timeouts), to leave device time for a recipe run after it.
 # QUICK=1: parts 1-3 (the timeouts add up to 550 s; in session 38 the layout A/B's parts 1-3
 # took 425 s). All parts: 630 s of timeouts, more than one device command may take (600 s): run
 # it only with time to spare. The working tree plus .whl/ must stay under the device's 64 MiB.
@@ -31,6 +32,7 @@ timeout 85 $TT --json "$OUT/tt_gemm_1.json" network.bias_grad=gemm
 timeout 85 $TT --json "$OUT/tt_default_2.json"
 timeout 85 $TT --json "$OUT/tt_gemm_2.json" network.bias_grad=gemm
 echo "[profile] A/Bs done after $(( $(date +%s) - t )) s"
+[ -n "$NOPROF" ] && { echo "[profile] NOPROF: done after $(( $(date +%s) - t )) s"; exit 0; }
 PROF="python -m benchmarks.profile_kernels --config configs/paper.yaml --iterations 2"
 XLA_FLAGS=--xla_gpu_enable_command_buffer= timeout 120 $PROF --top 45 --json "$OUT/prof_gemm_nocmdbuf.json" \
   network.bias_grad=gemm

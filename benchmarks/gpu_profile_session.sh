@@ -26,6 +26,9 @@ t=$(date +%s)
 timeout 90 python -m benchmarks.network_variants \
   --variants hybrid-bf16 hybrid-bf16:gemm --json "$OUT/update_gemm.json"
 echo "[profile] update alone done after $(( $(date +%s) - t )) s"
+# The second run of each setting loads its executable from the persistent cache (compile time is
+# then the cache load; the timed steps are the same program), which saves about 80 s.
+export JAX_COMPILATION_CACHE_DIR=${JAX_COMPILATION_CACHE_DIR:-/tmp/jaxnav_jit_cache}
 TT="python -m benchmarks.train_throughput --config configs/paper.yaml --iterations 3 --reps 3"
 timeout 85 $TT --json "$OUT/tt_default_1.json"
 timeout 85 $TT --json "$OUT/tt_gemm_1.json" network.bias_grad=gemm

@@ -23,9 +23,10 @@ mkdir -p "$OUT"
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader
 git log --oneline -1
 t=$(date +%s)
+say() { echo "[profile] $1 after $(( $(date +%s) - t )) s"; }
 timeout 90 python -m benchmarks.network_variants \
   --variants hybrid-bf16 hybrid-bf16:gemm --json "$OUT/update_gemm.json"
-echo "[profile] update alone done after $(( $(date +%s) - t )) s"
+say "update alone done"
 # The second run of each setting loads its executable from the persistent cache (compile time is
 # then the cache load; the timed steps are the same program), which saves about 80 s.
 export JAX_COMPILATION_CACHE_DIR=${JAX_COMPILATION_CACHE_DIR:-/tmp/jaxnav_jit_cache}
@@ -34,12 +35,12 @@ timeout 85 $TT --json "$OUT/tt_default_1.json"
 timeout 85 $TT --json "$OUT/tt_gemm_1.json" network.bias_grad=gemm
 timeout 85 $TT --json "$OUT/tt_default_2.json"
 timeout 85 $TT --json "$OUT/tt_gemm_2.json" network.bias_grad=gemm
-echo "[profile] A/Bs done after $(( $(date +%s) - t )) s"
-[ -n "$NOPROF" ] && { echo "[profile] NOPROF: done after $(( $(date +%s) - t )) s"; exit 0; }
+say "A/Bs done"
+[ -n "$NOPROF" ] && exit 0
 PROF="python -m benchmarks.profile_kernels --config configs/paper.yaml --iterations 2"
 XLA_FLAGS=--xla_gpu_enable_command_buffer= timeout 120 $PROF --top 45 --json "$OUT/prof_gemm_nocmdbuf.json" \
   network.bias_grad=gemm
-echo "[profile] kernels done after $(( $(date +%s) - t )) s"
-[ -n "$QUICK" ] && { echo "[profile] done after $(( $(date +%s) - t )) s"; exit 0; }
+say "kernels done"
+[ -n "$QUICK" ] && exit 0
 timeout 80 python -m benchmarks.env_throughput --num-envs 16384 --variants env --steps 100 --json "$OUT/env16k.json"
-echo "[profile] done after $(( $(date +%s) - t )) s"
+say "done"

@@ -341,9 +341,9 @@ def test_cli_without_gpu_points_to_smoke(capsys):
 @pytest.mark.parametrize("dtype", ["float32", pytest.param("bfloat16", marks=pytest.mark.slow)])
 def test_smoke_training_improves_return_on_fixed_seeds(tmp_path, dtype, optimized_xla):
     # The whole smoke run (160 iterations, as 4 chunks of 40: one compile). Its first half was
-    # enough on earlier CI machines but not on every CPU (float32, this machine, seeds 0-3:
-    # success 0.19 / 0.62 / 0.88 / 0.12), the whole run was (0.88 / 0.62 / 1.00 / 0.81), for
-    # about 20 s more (85-100 s in all).
+    # enough on earlier CI machines but not on every CPU (float32 on the 2026-12-20 AMD EPYC CI
+    # machine, seeds 0-3: success 0.19 / 0.62 / 0.88 / 0.12); the whole run was (0.88 / 0.62 /
+    # 1.00 / 0.81), for about 20 s more (85-100 s in all).
     cfg = C.load("configs/smoke.yaml", [f"network.compute_dtype={dtype}", "chunk_iterations=40"])
     train(cfg, tmp_path / "smoke", quiet=True)
     trained = checkpoint.load_policy(tmp_path / "smoke")

@@ -1,7 +1,8 @@
-# A tiny run that finishes on a 2-core CPU in 3-6 minutes (the machine's speed varies) and learns
-# to reach the goal (8+ m away, 20 obstacles): about 0.8 deterministic success on 32 fixed-seed
-# episodes. On the 2026-12-20 AMD EPYC CI machine: 2 min 56 s end to end (compile 52 s), then
-# `python -m jaxnav.evaluate --obstacles 20 --episodes 32` gave 0.81 success. Small network, sparse forest, few envs: for trying the pipeline, not for results.
+# A tiny run that finishes on a 2-core CPU in about 3-6 minutes (the machine's speed varies) and
+# learns to reach the goal (8+ m away, 20 obstacles): about 0.8 deterministic success on 32
+# fixed-seed episodes. On the 2026-12-20 AMD EPYC CI machine: 2 min 56 s end to end (compile
+# 52 s), then `python -m jaxnav.evaluate --obstacles 20 --episodes 32` gave 0.81 success.
+# Small network, sparse forest, few envs: for trying the pipeline, not for results.
 total_env_steps: 327680
 seed: 0
 chunk_iterations: 10

@@ -401,20 +401,44 @@ def test_rollout_next_values_are_values_of_the_true_next_states():
 
 
 def test_flat_optimizer_takes_the_same_steps_as_the_per_leaf_one():
-    """ppo.flat_optimizer changes the kernels, not the arithmetic (up to summation order)."""
+    """ppo.flat_optimizer changes the kernels, not the arithmetic (up to summation order).
+
+    Only the two updates are compiled, on one synthetic batch: the optimizer is what is tested,
+    and compiling two whole training programs (env included) took twice as long on CPU."""
     from jaxnav import config as C
+    from jaxnav.agents.safe_ppo import make_optimizer
     from jaxnav.train import build_program
 
     tiny = ["ppo.num_envs=8", "ppo.unroll_length=8", "ppo.num_minibatches=2", "ppo.update_epochs=2"]
-    tiny += ["network.encoder=mlp", "network.mlp_hidden=32"]  # the optimizer is what is tested
+    tiny += ["network.encoder=mlp", "network.mlp_hidden=32"]
+    cfgs = [C.load("configs/smoke.yaml", [*tiny, f"ppo.flat_optimizer={flat}"]) for flat in (False, True)]
+    progs = [build_program(cfg) for cfg in cfgs]
+    start = jax.jit(progs[0].init)(jax.random.key(0))  # params and obs shape; the same for both
+    n = cfgs[0].ppo.batch_size
+
+    @jax.jit  # one compile instead of dozens of eager ops
+    def synthetic_batch(key):
+        keys = jax.random.split(key, 6)
+        obs = jax.random.normal(keys[0], (n, *start.env_state.obs.shape[1:]))
+        dist = progs[0].policy(start.params, obs)[0]
+        u = dist.sample(keys[1])
+        names = ["adv", "cost_adv", "target", "cost_target"]
+        return {"obs": obs, "u": u, "log_prob": dist.log_prob(u)} | {
+            k: jax.random.normal(kk, (n,)) for k, kk in zip(names, keys[2:], strict=True)
+        }
+
+    batch = synthetic_batch(jax.random.key(1))
     out = []
-    for flat in (False, True):
-        prog = build_program(C.load("configs/smoke.yaml", [*tiny, f"ppo.flat_optimizer={flat}"]))
-        start = jax.jit(prog.init)(jax.random.key(0))
-        out.append(jax.jit(prog.run, static_argnums=1)(start, 2)[0])
-    tree, flat = out
-    assert jax.tree.structure(flat.opt_state) != jax.tree.structure(tree.opt_state)  # one moment vector
-    pairs = zip(jax.tree.leaves(start.params), jax.tree.leaves(tree.params), jax.tree.leaves(flat.params), strict=True)
-    assert max(float(jnp.abs(a - b).max()) for a, b, _ in pairs) > 1e-4  # it trained
-    for a, b in zip(jax.tree.leaves(tree.params), jax.tree.leaves(flat.params), strict=True):
+    for cfg, prog in zip(cfgs, progs, strict=True):
+        total = prog.num_iterations * cfg.ppo.update_epochs * cfg.ppo.num_minibatches
+        params, opt_state = start.params, make_optimizer(cfg.ppo, total).init(start.params)
+        update = jax.jit(prog.update)
+        for i in range(2):  # two updates: the second starts from non-zero moments
+            params, opt_state, _ = update(params, opt_state, jnp.float32(0.5), batch, jax.random.key(i))
+        out.append((params, opt_state))
+    (tree, tree_opt), (flat, flat_opt) = out
+    assert jax.tree.structure(flat_opt) != jax.tree.structure(tree_opt)  # one moment vector
+    pairs = zip(jax.tree.leaves(start.params), jax.tree.leaves(tree), strict=True)
+    assert max(float(jnp.abs(a - b).max()) for a, b in pairs) > 1e-4  # it trained
+    for a, b in zip(jax.tree.leaves(tree), jax.tree.leaves(flat), strict=True):
         np.testing.assert_allclose(b, a, rtol=1e-5, atol=1e-6)

@@ -9,6 +9,10 @@ from helpers import run_on_two_cpu_devices
 from jaxnav.agents.networks import NetworkConfig, count_params, make_network
 from jaxnav.agents.safe_ppo import PPOConfig, compute_gae, dual_update, ppo_loss
 
+# For tests of the training program's plumbing, not of the network: the small mlp encoder
+# compiles faster on CPU than the convs.
+SMALL_NET = ["network.encoder=mlp", "network.mlp_hidden=32"]
+
 
 def gae_loop(r, v, nv, term, done, gamma, lam):
     T, B = r.shape
@@ -373,7 +377,7 @@ def test_rollout_next_values_are_values_of_the_true_next_states():
 
     cfg = C.load(
         "configs/smoke.yaml",
-        ["ppo.num_envs=16", "ppo.unroll_length=40", "env.max_episode_seconds=0.6"],  # 15-step episodes
+        ["ppo.num_envs=16", "ppo.unroll_length=40", "env.max_episode_seconds=0.6", *SMALL_NET],  # 15-step episodes
     )
     prog = build_program(cfg)
     state = jax.jit(prog.init)(jax.random.key(3))
@@ -410,7 +414,7 @@ def test_flat_optimizer_takes_the_same_steps_as_the_per_leaf_one():
     from jaxnav.train import build_program
 
     tiny = ["ppo.num_envs=8", "ppo.unroll_length=8", "ppo.num_minibatches=2", "ppo.update_epochs=2"]
-    tiny += ["network.encoder=mlp", "network.mlp_hidden=32"]
+    tiny += SMALL_NET
     cfgs = [C.load("configs/smoke.yaml", [*tiny, f"ppo.flat_optimizer={flat}"]) for flat in (False, True)]
     progs = [build_program(cfg) for cfg in cfgs]
     start = jax.jit(progs[0].init)(jax.random.key(0))  # params and obs shape; the same for both

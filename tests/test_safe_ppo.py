@@ -437,7 +437,7 @@ def test_flat_optimizer_takes_the_same_steps_as_the_per_leaf_one():
         total = prog.num_iterations * cfg.ppo.update_epochs * cfg.ppo.num_minibatches
         params, opt_state = start.params, make_optimizer(cfg.ppo, total).init(start.params)
         update = jax.jit(prog.update)
-        for i in range(2):  # two updates: the second starts from non-zero moments
+        for i in range(2):  # two calls: the optimizer state carries from one update to the next
             params, opt_state, _ = update(params, opt_state, jnp.float32(0.5), batch, jax.random.key(i))
         out.append((params, opt_state))
     (tree, tree_opt), (flat, flat_opt) = out

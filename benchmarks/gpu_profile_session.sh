@@ -14,6 +14,8 @@
 #    lose their sources), to set beside session 36's prof_paper_nocmdbuf.json;
 # 4. (not with QUICK=1) the env alone at 16,384 envs (#5's 10M target).
 # NOPROF=1: parts 1-2 only (430 s of timeouts), to leave device time for a recipe run after it.
+# SHORT=1: part 1 and one fresh training run of each setting (260 s of timeouts), for when little
+# device time is left; a single pair cannot tell a difference under about 4% from run-to-run spread.
 # QUICK=1: parts 1-3 (the timeouts add up to 550 s; in session 38 the layout A/B's parts 1-3
 # took 425 s). All parts: 630 s of timeouts, more than one device command may take (600 s): run
 # it only with time to spare. The working tree plus .whl/ must stay under the device's 64 MiB.
@@ -33,6 +35,7 @@ export JAX_COMPILATION_CACHE_DIR=${JAX_COMPILATION_CACHE_DIR:-/tmp/jaxnav_jit_ca
 TT="python -m benchmarks.train_throughput --config configs/paper.yaml --iterations 3 --reps 3"
 timeout 85 $TT --json "$OUT/tt_default_1.json"
 timeout 85 $TT --json "$OUT/tt_gemm_1.json" network.bias_grad=gemm
+[ -n "$SHORT" ] && { say "short A/B done"; exit 0; }
 timeout 85 $TT --json "$OUT/tt_default_2.json"
 timeout 85 $TT --json "$OUT/tt_gemm_2.json" network.bias_grad=gemm
 say "A/Bs done"

@@ -6,7 +6,8 @@
 # ones-product for the bias sums (0.96x, session 37) and the batch-last layouts (wchn 0.61x, hwcn
 # 0.90x, session 38). Session 38 added `network.bias_grad=gemm` (the standard convs' bias as one
 # more row of their matmul weight: its gradient comes out of the weight-gradient GEMM, no
-# reduction; CPU-tested, same function). This script A/Bs it (session 50, one H100: 0.97x, rejected):
+# reduction; CPU-tested, same function). This script A/Bs it (session 50, one H100: 0.97x,
+# rejected):
 # 1. the update alone, `hybrid` bf16 with and without gemm (benchmarks.network_variants, ~50 s);
 # 2. training throughput of the paper config in fresh processes on one card, alternating:
 #    default, gemm, default, gemm (two fresh runs of one setting spread up to 3.6%);

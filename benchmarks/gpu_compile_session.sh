@@ -1,20 +1,24 @@
 #!/usr/bin/env bash
-# One GPU command (about 6 minutes): the paper config's compile time under XLA flag variants,
-# each in a fresh process with no persistent cache.
-# 1. `benchmarks.compile_time` (init, then a 10-iteration chunk, compiled one after the other
-#    on the main thread; then steps/s): XLA's defaults, autotuning off, Triton GEMMs off.
-# 2. The recipe's own startup: `python -m jaxnav.train` for one 50-iteration chunk (its first
-#    compile overlapped with drawing the first state), with the defaults and autotuning off.
+# One GPU command (about 5-6 minutes): the paper config's startup, each variant in a fresh
+# process with no persistent cache.
+#   ROUND=flags    XLA flag variants (session 51's first command): `benchmarks.compile_time`
+#                  with XLA's defaults, autotuning off and Triton GEMMs off; then the train CLI's
+#                  startup for one 50-iteration chunk with the defaults and autotuning off.
+#   ROUND=startup  (default) init compiled before the chunk (`--startup serial`, the trainer up
+#                  to session 51) against beside it (`overlap`, the trainer since); autotuning
+#                  at level 1 (autotuned, without the buffer checks); the train CLI's startup.
 set -o pipefail
 OUT=${OUT:-/tmp/jaxnav_out}
 mkdir -p "$OUT"
 unset JAX_COMPILATION_CACHE_DIR
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv 2>/dev/null
 git log --oneline -1
-variant() {  # name, XLA_FLAGS
-  echo "== compile_time $1: XLA_FLAGS='$2'"
-  XLA_FLAGS="$2" timeout 150 python -m benchmarks.compile_time --config configs/paper.yaml \
-    --iterations 10 --reps 3 --json "$OUT/compile_$1.json"
+variant() {  # name, XLA_FLAGS, compile_time arguments...
+  local name=$1 flags=$2
+  shift 2
+  echo "== compile_time $name: XLA_FLAGS='$flags' $*"
+  XLA_FLAGS="$flags" timeout 150 python -m benchmarks.compile_time --config configs/paper.yaml \
+    --iterations 10 --reps 3 --json "$OUT/compile_$name.json" "$@"
 }
 cli() {  # name, XLA_FLAGS
   echo "== train CLI $1: XLA_FLAGS='$2'"
@@ -25,8 +29,15 @@ cli() {  # name, XLA_FLAGS
   python3 -c "import json; r = json.load(open('$OUT/cli_$1_first_row.json')); \
 print(f\"first chunk done at {r['wall_s']:.1f} s, {r['steps_per_s']:,.0f} env steps/s\")"
 }
-variant default ""
-variant autotune0 "--xla_gpu_autotune_level=0"
-variant notriton "--xla_gpu_enable_triton_gemm=false"
-cli default ""
-cli autotune0 "--xla_gpu_autotune_level=0"
+if [ "${ROUND:-startup}" = flags ]; then
+  variant default ""
+  variant autotune0 "--xla_gpu_autotune_level=0"
+  variant notriton "--xla_gpu_enable_triton_gemm=false"
+  cli default ""
+  cli autotune0 "--xla_gpu_autotune_level=0"
+else
+  variant serial "" --startup serial
+  variant overlap "" --startup overlap
+  variant autotune1 "--xla_gpu_autotune_level=1" --startup serial
+  cli overlap ""
+fi

@@ -102,10 +102,12 @@ def phase_summary(run: Path, cfg: config_lib.TrainConfig) -> dict:
 def precompile(cfg: config_lib.TrainConfig) -> None:
     """Compile `cfg`'s first training chunk (and its init) into the persistent
     compilation cache, so that the phase's own `train` call loads it instead of compiling."""
-    from jaxnav.train import build_program, chunk_length, compile_chunk, compile_init, stage_ends
+    from jaxnav.train import build_program, chunk_length, compile_chunk, compile_init, stage_ends, state_like
 
     prog = build_program(cfg)
-    _, like = compile_init(prog, jax.random.key(cfg.seed))
+    key = jax.random.key(cfg.seed)
+    like = state_like(prog, key)
+    compile_init(prog, key, like)
     compile_chunk(prog, like, chunk_length(0, stage_ends(cfg), cfg.chunk_iterations))
 
 

@@ -19,6 +19,7 @@ good checkpoint.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import sys
@@ -30,11 +31,12 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.sharding import NamedSharding, PartitionSpec
 
 from jaxnav import checkpoint
 from jaxnav import config as config_lib
 from jaxnav.agents.networks import ACTOR_OUTPUT_LAYER, count_params, make_network, param_table
-from jaxnav.agents.safe_ppo import Program, data_mesh, make_program
+from jaxnav.agents.safe_ppo import Program, TrainState, data_mesh, make_program
 from jaxnav.configlib import ConfigError
 from jaxnav.curriculum import switch_stage, with_density
 from jaxnav.env import NavEnv
@@ -56,7 +58,7 @@ def build_program(cfg: config_lib.TrainConfig, mesh=None) -> Program:
 
 def compile_chunk(prog: Program, state, n: int):
     """The executable of `n` scanned iterations; it donates the state it is given. `state` may
-    be shapes alone (`compile_init`'s). (Also how benchmarks.time_to_target compiles a phase
+    be shapes alone (`state_like`'s). (Also how benchmarks.time_to_target compiles a phase
     ahead: the same lowering finds the same cache entry.)"""
     # The state comes out sharded as it went in, so one executable serves every chunk whatever
     # XLA's propagation would pick (compiled from shapes alone, nothing else pins it).
@@ -64,14 +66,24 @@ def compile_chunk(prog: Program, state, n: int):
     return jax.jit(prog.run, static_argnums=1, donate_argnums=0, out_shardings=keep).lower(state, n).compile()
 
 
-def compile_init(prog: Program, key: jax.Array):
-    """(the executable of `prog.init`, the train state's shapes, dtypes and shardings): enough
-    to compile the training chunk before the first state exists."""
-    init = jax.jit(prog.init).lower(key).compile()
-    like = jax.tree.map(
-        lambda s, sh: jax.ShapeDtypeStruct(s.shape, s.dtype, sharding=sh), init.out_info, init.output_shardings
-    )
-    return init, like
+def state_like(prog: Program, key: jax.Array) -> TrainState:
+    """The train state's shapes, dtypes and shardings, traced but not compiled: enough to
+    compile the training chunk while `prog.init` compiles. The envs and the episode sums are
+    split over the mesh's "data" axis (as `prog.init` constrains them), the rest replicated;
+    `compile_init` pins init's outputs to the same shardings."""
+    shapes = jax.eval_shape(prog.init, key)
+    split, whole = NamedSharding(prog.mesh, PartitionSpec("data")), NamedSharding(prog.mesh, PartitionSpec())
+
+    def like(name: str):
+        sharding = split if name in ("env_state", "episode") else whole
+        return jax.tree.map(lambda s: jax.ShapeDtypeStruct(s.shape, s.dtype, sharding=sharding), getattr(shapes, name))
+
+    return shapes.replace(**{f.name: like(f.name) for f in dataclasses.fields(shapes)})
+
+
+def compile_init(prog: Program, key: jax.Array, like: TrainState):
+    """The executable of `prog.init`, its outputs sharded as `like` (`state_like`) says."""
+    return jax.jit(prog.init, out_shardings=jax.tree.map(lambda x: x.sharding, like)).lower(key).compile()
 
 
 def stage_ends(cfg: config_lib.TrainConfig) -> list[int]:
@@ -206,10 +218,10 @@ def train(
     if warm and not checkpoint.has_item(mgr, step, "learner"):
         raise FileNotFoundError(f"--resume: checkpoint {step} in {str(run_dir)!r} has no train or learner state")
     key = jax.random.fold_in(jax.random.key(cfg.seed), step) if warm else jax.random.key(cfg.seed)
-    init, like = compile_init(prog, key)
+    like = state_like(prog, key)
     shardings = jax.tree.map(lambda x: x.sharding, like)
     # The first chunk compiles (tens of seconds on a GPU, the compiler releasing the GIL) while
-    # the first state is drawn, restored or entered into its stage.
+    # init compiles and the first state is drawn, restored or entered into its stage.
     # A compile cannot be cancelled, and a process that exits while jaxlib compiles in a thread
     # may abort: every way out of this call shuts the compiler down, waiting for it.
     compiler = ThreadPoolExecutor(1, thread_name_prefix="compile")
@@ -220,7 +232,7 @@ def train(
         first_n = chunk_length(it, ends, cfg.chunk_iterations)
         pending[first_n] = compiler.submit(compile_chunk, prog, like, first_n)
     try:
-        state = init(key)
+        state = compile_init(prog, key, like)(key)
         logger = Logger(run_dir)
         if cfg.curriculum:
             # Out shardings as the chunk was compiled for, by construction rather than by XLA's choice.

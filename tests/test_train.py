@@ -76,6 +76,34 @@ def test_resume_continues_bit_for_bit(tmp_path, tiny_cfg, one_chunk_run):
     assert state.env_state.obs.shape == (8, 157)
 
 
+STATE_LIKE_CHECK = """
+def check_state_like(cfg):
+    # The state's shapes and shardings traced without compiling init, as the first chunk
+    # compiles from them while init compiles: they must be what init, left to XLA, returns.
+    from jaxnav.train import build_program, compile_init, state_like
+    prog = build_program(cfg)
+    key = jax.random.key(0)
+    like = state_like(prog, key)
+    free = jax.jit(prog.init).lower(key).compile()
+    pinned = compile_init(prog, key, like)
+    flat = jax.tree.leaves(like)
+    assert len(flat) == len(jax.tree.leaves(free.out_info))
+    for a, b, s in zip(flat, jax.tree.leaves(free.out_info), jax.tree.leaves(free.output_shardings)):
+        assert (a.shape, a.dtype) == (b.shape, b.dtype)
+        # (XLA calls an empty leaf replicated whatever it was constrained to: no data to place.)
+        assert 0 in a.shape or a.sharding.is_equivalent_to(s, len(a.shape)), (a.shape, a.sharding, s)
+    for a, s in zip(flat, jax.tree.leaves(pinned.output_shardings)):
+        assert a.sharding.is_equivalent_to(s, len(a.shape))
+    return sum(not a.sharding.is_fully_replicated for a in flat)
+"""
+
+
+def test_state_like_traces_the_shapes_and_shardings_init_returns(tiny_cfg):
+    scope = {"jax": jax}
+    exec(STATE_LIKE_CHECK, scope)
+    scope["check_state_like"](tiny_cfg)
+
+
 def test_checkpoint_every_skips_saves_but_never_the_last_chunk_of_a_call(tmp_path, tiny_cfg):
     cfg = C.load("configs/smoke.yaml", [*TINY, "checkpoint_every=2"])
     run = tmp_path / "r"
@@ -368,6 +396,7 @@ assert jax.device_count() == 2, jax.devices()
 cfg = C.load("configs/smoke.yaml", ["ppo.num_envs=8", "ppo.unroll_length=8", "ppo.num_minibatches=2",
     "ppo.update_epochs=1", "chunk_iterations=2", "total_env_steps=384", "network.encoder=mlp", "network.mlp_hidden=32"])
 root = sys.argv[1]
+assert check_state_like(cfg) > 0  # the envs split over the two devices
 train(cfg, root + "/full", quiet=True)  # 3 chunks: the second takes the first's output layout
 train(cfg, root + "/split", quiet=True, max_chunks=1)
 train(cfg, root + "/split", resume=True, quiet=True)
@@ -380,7 +409,7 @@ assert all(np.array_equal(x, y) for x, y in zip(jax.tree.leaves(a), jax.tree.lea
 def test_training_on_two_devices_runs_every_chunk_and_resumes_bit_for_bit(tmp_path):
     from helpers import run_on_two_cpu_devices
 
-    r = run_on_two_cpu_devices(TWO_DEVICE_RUN, str(tmp_path))
+    r = run_on_two_cpu_devices(STATE_LIKE_CHECK + TWO_DEVICE_RUN, str(tmp_path))
     assert r.returncode == 0, r.stdout + r.stderr[-3000:]
     # Saved over two devices, restored on this process's one (a run moved between machines).
     from jaxnav.train import build_program

@@ -19,7 +19,6 @@ good checkpoint.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import math
 import sys
@@ -31,12 +30,11 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax.sharding import NamedSharding, PartitionSpec
 
 from jaxnav import checkpoint
 from jaxnav import config as config_lib
 from jaxnav.agents.networks import ACTOR_OUTPUT_LAYER, count_params, make_network, param_table
-from jaxnav.agents.safe_ppo import Program, TrainState, data_mesh, make_program
+from jaxnav.agents.safe_ppo import Program, TrainState, data_mesh, make_program, state_shardings
 from jaxnav.configlib import ConfigError
 from jaxnav.curriculum import switch_stage, with_density
 from jaxnav.env import NavEnv
@@ -67,18 +65,13 @@ def compile_chunk(prog: Program, state, n: int):
 
 
 def state_like(prog: Program, key: jax.Array) -> TrainState:
-    """The train state's shapes, dtypes and shardings, traced but not compiled: enough to
-    compile the training chunk while `prog.init` compiles. The envs and the episode sums are
-    split over the mesh's "data" axis (as `prog.init` constrains them), the rest replicated;
+    """The train state's shapes, dtypes and shardings (`safe_ppo.state_shardings`), traced but
+    not compiled: enough to compile the training chunk while `prog.init` compiles, and
     `compile_init` pins init's outputs to the same shardings."""
     shapes = jax.eval_shape(prog.init, key)
-    split, whole = NamedSharding(prog.mesh, PartitionSpec("data")), NamedSharding(prog.mesh, PartitionSpec())
-
-    def like(name: str):
-        sharding = split if name in ("env_state", "episode") else whole
-        return jax.tree.map(lambda s: jax.ShapeDtypeStruct(s.shape, s.dtype, sharding=sharding), getattr(shapes, name))
-
-    return shapes.replace(**{f.name: like(f.name) for f in dataclasses.fields(shapes)})
+    return jax.tree.map(
+        lambda s, sh: jax.ShapeDtypeStruct(s.shape, s.dtype, sharding=sh), shapes, state_shardings(prog.mesh, shapes)
+    )
 
 
 def compile_init(prog: Program, key: jax.Array, like: TrainState):

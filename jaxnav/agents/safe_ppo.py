@@ -203,6 +203,21 @@ class Program(NamedTuple):
     update: Callable[[Any, Any, jax.Array, dict, jax.Array], tuple]  # params, opt, lambda, batch, key
 
 
+SPLIT_FIELDS = ("env_state", "episode")  # the TrainState fields `init` splits over the "data" axis
+
+
+def state_shardings(mesh: Mesh, state: TrainState) -> TrainState:
+    """The shardings `Program.init` gives its state (of which `state` may be shapes alone): the
+    `SPLIT_FIELDS` split over the mesh's "data" axis, the rest replicated."""
+    split, whole = NamedSharding(mesh, PartitionSpec("data")), NamedSharding(mesh, PartitionSpec())
+
+    def of(name: str):
+        sharding = split if name in SPLIT_FIELDS else whole
+        return jax.tree.map(lambda _: sharding, getattr(state, name))
+
+    return state.replace(**{f.name: of(f.name) for f in dataclasses.fields(state)})
+
+
 def data_mesh(devices=None) -> Mesh:
     """A 1-D mesh named "data" over `devices` (default: all of them)."""
     import numpy as np
@@ -242,7 +257,7 @@ def make_program(
     def init(key: jax.Array) -> TrainState:
         k_param, k_env, k_run = jax.random.split(key, 3)
         params = init_params(k_param)
-        env_state = shard(env.reset(k_env))
+        env_state = shard(env.reset(k_env))  # split as SPLIT_FIELDS says (and `episode` below)
         zeros = jnp.zeros(cfg.num_envs)
         return TrainState(
             params=params,

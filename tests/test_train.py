@@ -1,3 +1,4 @@
+import inspect
 import json
 
 import jax
@@ -76,32 +77,31 @@ def test_resume_continues_bit_for_bit(tmp_path, tiny_cfg, one_chunk_run):
     assert state.env_state.obs.shape == (8, 157)
 
 
-STATE_LIKE_CHECK = """
-def check_state_like(cfg):
-    # The state's shapes and shardings traced without compiling init, as the first chunk
-    # compiles from them while init compiles: they must be what init, left to XLA, returns.
+def check_state_like(cfg) -> int:
+    """The state's shapes and shardings traced without compiling init (the first chunk compiles
+    from them while init compiles) are what init, left to XLA, returns; init pinned to them
+    returns them too. Returns how many leaves are split. (Also run on two CPU devices below.)"""
+    import jax
+
     from jaxnav.train import build_program, compile_init, state_like
+
     prog = build_program(cfg)
     key = jax.random.key(0)
     like = state_like(prog, key)
     free = jax.jit(prog.init).lower(key).compile()
     pinned = compile_init(prog, key, like)
     flat = jax.tree.leaves(like)
-    assert len(flat) == len(jax.tree.leaves(free.out_info))
-    for a, b, s in zip(flat, jax.tree.leaves(free.out_info), jax.tree.leaves(free.output_shardings)):
+    for a, b, s in zip(flat, jax.tree.leaves(free.out_info), jax.tree.leaves(free.output_shardings), strict=True):
         assert (a.shape, a.dtype) == (b.shape, b.dtype)
         # (XLA calls an empty leaf replicated whatever it was constrained to: no data to place.)
         assert 0 in a.shape or a.sharding.is_equivalent_to(s, len(a.shape)), (a.shape, a.sharding, s)
-    for a, s in zip(flat, jax.tree.leaves(pinned.output_shardings)):
+    for a, s in zip(flat, jax.tree.leaves(pinned.output_shardings), strict=True):
         assert a.sharding.is_equivalent_to(s, len(a.shape))
     return sum(not a.sharding.is_fully_replicated for a in flat)
-"""
 
 
 def test_state_like_traces_the_shapes_and_shardings_init_returns(tiny_cfg):
-    scope = {"jax": jax}
-    exec(STATE_LIKE_CHECK, scope)
-    scope["check_state_like"](tiny_cfg)
+    check_state_like(tiny_cfg)
 
 
 def test_checkpoint_every_skips_saves_but_never_the_last_chunk_of_a_call(tmp_path, tiny_cfg):
@@ -409,7 +409,7 @@ assert all(np.array_equal(x, y) for x, y in zip(jax.tree.leaves(a), jax.tree.lea
 def test_training_on_two_devices_runs_every_chunk_and_resumes_bit_for_bit(tmp_path):
     from helpers import run_on_two_cpu_devices
 
-    r = run_on_two_cpu_devices(STATE_LIKE_CHECK + TWO_DEVICE_RUN, str(tmp_path))
+    r = run_on_two_cpu_devices(inspect.getsource(check_state_like) + TWO_DEVICE_RUN, str(tmp_path))
     assert r.returncode == 0, r.stdout + r.stderr[-3000:]
     # Saved over two devices, restored on this process's one (a run moved between machines).
     from jaxnav.train import build_program

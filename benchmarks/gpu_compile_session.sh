@@ -2,8 +2,9 @@
 # One GPU command (about 5-6 minutes): the paper config's startup, each variant in a fresh
 # process with no persistent cache.
 #   ROUND=flags    XLA flag variants (session 51's first command): `benchmarks.compile_time`
-#                  with XLA's defaults, autotuning off and Triton GEMMs off; then the train CLI's
-#                  startup for one 50-iteration chunk with the defaults and autotuning off.
+#                  (`--startup serial`, the order it then had) with XLA's defaults, autotuning off
+#                  and Triton GEMMs off; then the train CLI's startup for one 50-iteration chunk
+#                  with the defaults and autotuning off (the CLI now overlaps the two compiles).
 #   ROUND=startup  (default) init compiled before the chunk (`--startup serial`, the trainer up
 #                  to session 51) against beside it (`overlap`, the trainer since); autotuning
 #                  at level 1 (autotuned, without the buffer checks); the train CLI's startup.
@@ -30,9 +31,9 @@ cli() {  # name, XLA_FLAGS
 print(f\"first chunk done at {r['wall_s']:.1f} s, {r['steps_per_s']:,.0f} env steps/s\")"
 }
 if [ "${ROUND:-startup}" = flags ]; then
-  variant default ""
-  variant autotune0 "--xla_gpu_autotune_level=0"
-  variant notriton "--xla_gpu_enable_triton_gemm=false"
+  variant default "" --startup serial
+  variant autotune0 "--xla_gpu_autotune_level=0" --startup serial
+  variant notriton "--xla_gpu_enable_triton_gemm=false" --startup serial
   cli default ""
   cli autotune0 "--xla_gpu_autotune_level=0"
 else

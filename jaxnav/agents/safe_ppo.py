@@ -257,18 +257,20 @@ def make_program(
     def init(key: jax.Array) -> TrainState:
         k_param, k_env, k_run = jax.random.split(key, 3)
         params = init_params(k_param)
-        env_state = shard(env.reset(k_env))  # split as SPLIT_FIELDS says (and `episode` below)
         zeros = jnp.zeros(cfg.num_envs)
-        return TrainState(
+        state = TrainState(
             params=params,
             opt_state=optimizer.init(params),
             lagrange=jnp.asarray(cfg.lambda_init if cfg.safe else 0.0, jnp.float32),
-            env_state=env_state,
-            episode=shard(EpisodeAcc(zeros, zeros, zeros)),  # as the chunks return it: one compiled input layout
+            env_state=env.reset(k_env),
+            episode=EpisodeAcc(zeros, zeros, zeros),
             rng=k_run,
             iteration=jnp.zeros((), jnp.int32),
             stage=jnp.zeros((), jnp.int32),
         )
+        # Sharded as the chunks return it (one compiled input layout), by the one rule that
+        # `train.state_like` also reads.
+        return jax.lax.with_sharding_constraint(state, state_shardings(mesh, state))
 
     def rollout(params, env_state, episode, key):
         def step(carry, k):

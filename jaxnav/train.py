@@ -76,6 +76,8 @@ def state_like(prog: Program, key: jax.Array) -> TrainState:
 
 def compile_init(prog: Program, key: jax.Array, like: TrainState):
     """The executable of `prog.init`, its outputs sharded as `like` (`state_like`) says."""
+    # Pinned, not only constrained inside init: XLA calls an empty leaf replicated whatever its
+    # constraint, and the chunk compiled from `like` expects the rule's sharding for every leaf.
     return jax.jit(prog.init, out_shardings=jax.tree.map(lambda x: x.sharding, like)).lower(key).compile()
 
 

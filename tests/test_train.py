@@ -79,8 +79,9 @@ def test_resume_continues_bit_for_bit(tmp_path, tiny_cfg, one_chunk_run):
 
 def check_state_like(cfg) -> int:
     """The state's shapes and shardings traced without compiling init (the first chunk compiles
-    from them while init compiles) are what init, left to XLA, returns; init pinned to them
-    returns them too. Returns how many leaves are split. (Also run on two CPU devices below.)"""
+    from them while init compiles) are what init compiled with only its own constraints
+    returns; init pinned to them returns them too. Returns how many leaves are split. (Also
+    run on two CPU devices below.)"""
     import jax
 
     from jaxnav.train import build_program, compile_init, state_like

@@ -10,8 +10,8 @@
 #   BUDGET   seconds this whole command may take (default 575; the device allows 600)
 #   CONFIGS  phase configs (default: configs/paper.yaml configs/finetune_300.yaml)
 #   EXTRA    further key=value overrides for every phase
-#   CKPT_EVERY  chunks between checkpoints (default 5: each save blocks about 0.6 s on an H100;
-#            a stopped call and the end of a stage or phase always save)
+#   CKPT_EVERY  chunks between checkpoints (default 25: every 250 iterations of the configs'
+#            10-iteration chunks; a stopped call and the end of a stage or phase always save)
 #   EPISODES evaluation episodes per density (default 1024)
 #   PHASES   work on at most this many phases in this call (time_to_target --max-phases): with
 #            PHASES=1 the first call ends after the curriculum, and the fine-tune runs whole in
@@ -42,4 +42,4 @@ echo "$LEFT s left: training stops after $MIN min"
 # shellcheck disable=SC2086  # CONFIGS and EXTRA are word lists
 timeout "$LEFT" python -m benchmarks.time_to_target --quiet --run-dir "$RUN" \
   --stop-after-minutes "$MIN" --episodes "${EPISODES:-1024}" --export "$OUT/ttt_s$SEED.tgz" --json "$OUT/ttt_s$SEED.json" \
-  ${PHASES:+--max-phases "$PHASES"} $CONFIGS seed="$SEED" checkpoint_every="${CKPT_EVERY:-5}" $EXTRA
+  ${PHASES:+--max-phases "$PHASES"} $CONFIGS seed="$SEED" checkpoint_every="${CKPT_EVERY:-25}" $EXTRA

@@ -9,7 +9,7 @@
 #   ... env.collision_penalty=50 env.abnormal_penalty=20 total_env_steps=78643200
 #   ... env.collision_penalty=50 env.abnormal_penalty=20 total_env_steps=78643200 env.cost_ttc_weight=0.5
 seed: 0
-chunk_iterations: 50
+chunk_iterations: 10          # as in paper.yaml, so that both phases run one compiled chunk
 total_env_steps: 157286400    # 600 iterations of 8,192 x 32
 init_from: checkpoints/paper_full_learner
 env:

@@ -4,8 +4,11 @@
 # These are the settings of the shipped model (checkpoints/paper_full/README.md), trained for
 # all 433M env steps planned here (in two GPU calls: a 7.4-minute run and a warm resume), with
 # Adam per parameter leaf: `ppo.flat_optimizer`, set since, takes the same steps in fewer kernels.
+# Stages are rounded to whole chunks: with 10-iteration chunks they train 230 / 230 / 1,140
+# iterations (419M env steps, the plan below to 0.2%). The shipped checkpoints were trained with
+# `chunk_iterations=50` (250 / 250 / 1,150 iterations, 433M): pass that to reproduce them.
 seed: 0
-chunk_iterations: 50
+chunk_iterations: 10
 env:
   num_obstacles: 300
   max_obstacles: 300

@@ -465,3 +465,16 @@ def test_training_on_two_devices_runs_every_chunk_and_resumes_bit_for_bit(tmp_pa
     assert leaves_equal(state.params, checkpoint.load_policy(run).params)
     assert leaves_equal(warm.opt_state, state.opt_state) and int(warm.iteration) == int(state.iteration) > 0
     train(cfg, checkpoint.export_policy(run, tmp_path / "carry", learner=True), resume=True, quiet=True)
+
+
+def test_chunk_length_changes_only_how_often_the_host_sees_the_run(tmp_path, tiny_cfg):
+    """The recipe configs chunk by 10 rather than 50 so that their stages round closer to plan;
+    that is only sound if a run's iterations do not depend on where its chunks end."""
+    train(tiny_cfg, tmp_path / "a", quiet=True)
+    train(C.load("configs/smoke.yaml", [*TINY, "chunk_iterations=3"]), tmp_path / "b", quiet=True)
+    pa, pb = (checkpoint.load_policy(tmp_path / d) for d in ("a", "b"))
+    assert leaves_equal(pa.params, pb.params)
+    ma, mb = read_metrics(tmp_path / "a"), read_metrics(tmp_path / "b")
+    assert len(ma) == len(mb) == 6
+    for ra, rb in zip(ma, mb, strict=True):
+        assert {k: v for k, v in ra.items() if k not in CLOCKS} == {k: v for k, v in rb.items() if k not in CLOCKS}

@@ -1,9 +1,9 @@
 # The paper's full model (Table I, "Ours (Full)"): DSC encoder, PPO-Lagrangian and the
 # 100 -> 200 -> 300 obstacle curriculum. Default of `python -m jaxnav.train`. Sized for one H100.
 # With a curriculum the run length is the sum of the stages (total_env_steps is derived).
-# These are the settings of the shipped model (checkpoints/paper_full/README.md), trained for
-# all 433M env steps planned here (in two GPU calls: a 7.4-minute run and a warm resume), with
-# Adam per parameter leaf: `ppo.flat_optimizer`, set since, takes the same steps in fewer kernels.
+# These are the settings of the shipped model (checkpoints/paper_full/README.md), trained (in
+# two GPU calls: a 7.4-minute run and a warm resume) with Adam per parameter leaf
+# (`ppo.flat_optimizer`, set since, takes the same steps in fewer kernels) and 50-iteration chunks.
 # Stages are rounded to whole chunks: with 10-iteration chunks they train 230 / 230 / 1,140
 # iterations (419M env steps, the plan below to 0.2%). The shipped checkpoints were trained with
 # `chunk_iterations=50` (250 / 250 / 1,150 iterations, 433M): pass that to reproduce them.

@@ -9,10 +9,9 @@
 # reduction; CPU-tested, same function; session 50, one H100: 0.97x, rejected). Session 52
 # added `network.grad_barrier` (each encoder layer's pre-activation cotangent materialised once,
 # for its consumers to read instead of each fusing the work that makes it; session 52, one H100:
-# 0.95x, rejected). This script A/Bs a
-# candidate: NAME (default barrier), CAND its override (default network.grad_barrier=true) and
-# VARIANT its network_variants option (default barrier; NAME=gemm CAND=network.bias_grad=gemm
-# VARIANT=gemm reruns session 50's):
+# 0.95x, rejected). This script A/Bs a candidate: NAME (default barrier), CAND its override
+# (default network.grad_barrier=true) and VARIANT its network_variants option (default barrier;
+# NAME=gemm CAND=network.bias_grad=gemm VARIANT=gemm reruns session 50's):
 # 1. the update alone, `hybrid` bf16 with and without it (benchmarks.network_variants, ~50 s);
 # 2. training throughput of the paper config in fresh processes on one card, alternating:
 #    default, candidate, default, candidate (two fresh runs of one setting spread up to 3.6%);

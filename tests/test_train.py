@@ -37,6 +37,14 @@ def one_chunk_run(tmp_path_factory, tiny_cfg):
     return path
 
 
+@pytest.fixture(scope="module")
+def full_run(tmp_path_factory, tiny_cfg):
+    """All 6 iterations of `tiny_cfg` in one call; tests read it and do not change it."""
+    path = tmp_path_factory.mktemp("runs") / "full"
+    train(tiny_cfg, path, quiet=True)
+    return path
+
+
 def copy_run(src, dst):
     import shutil
 
@@ -55,20 +63,25 @@ def leaves_equal(a, b):
     )
 
 
-def test_resume_continues_bit_for_bit(tmp_path, tiny_cfg, one_chunk_run):
-    train(tiny_cfg, tmp_path / "a", quiet=True)
+def assert_same_run(a, b) -> tuple[list[dict], list[dict]]:
+    """Runs `a` and `b` end with the same params and logged the same rows (clocks aside)."""
+    assert leaves_equal(checkpoint.load_policy(a).params, checkpoint.load_policy(b).params)
+    ma, mb = read_metrics(a), read_metrics(b)
+    assert len(ma) == len(mb)
+    for ra, rb in zip(ma, mb, strict=True):
+        assert {k: v for k, v in ra.items() if k not in CLOCKS} == {k: v for k, v in rb.items() if k not in CLOCKS}
+    return ma, mb
+
+
+def test_resume_continues_bit_for_bit(tmp_path, tiny_cfg, one_chunk_run, full_run):
     copy_run(one_chunk_run, tmp_path / "b")
     assert checkpoint.manager(tmp_path / "b").latest_step() == 2
     train(tiny_cfg, tmp_path / "b", resume=True, quiet=True)
-    pa, pb = (checkpoint.load_policy(tmp_path / d) for d in ("a", "b"))
-    assert leaves_equal(pa.params, pb.params)
-    ma, mb = read_metrics(tmp_path / "a"), read_metrics(tmp_path / "b")
+    ma, mb = assert_same_run(full_run, tmp_path / "b")
     assert [r["iteration"] for r in mb] == [1, 2, 3, 4, 5, 6]
     assert checkpoint.call_starts(ma) == [0] and checkpoint.call_starts(mb) == [0, 2]  # the resume is a call
-    for ra, rb in zip(ma, mb, strict=True):
-        assert {k: v for k, v in ra.items() if k not in CLOCKS} == {k: v for k, v in rb.items() if k not in CLOCKS}
     # The whole train state round-trips, not just the params.
-    mgr = checkpoint.manager(tmp_path / "a")
+    mgr = checkpoint.manager(full_run)
     from jaxnav.train import build_program
 
     like = jax.jit(build_program(tiny_cfg).init)(jax.random.key(1))
@@ -467,14 +480,9 @@ def test_training_on_two_devices_runs_every_chunk_and_resumes_bit_for_bit(tmp_pa
     train(cfg, checkpoint.export_policy(run, tmp_path / "carry", learner=True), resume=True, quiet=True)
 
 
-def test_chunk_length_changes_only_how_often_the_host_sees_the_run(tmp_path, tiny_cfg):
+def test_chunk_length_changes_only_how_often_the_host_sees_the_run(tmp_path, full_run):
     """The recipe configs chunk by 10 rather than 50 so that their stages round closer to plan;
     that is only sound if a run's iterations do not depend on where its chunks end."""
-    train(tiny_cfg, tmp_path / "a", quiet=True)
     train(C.load("configs/smoke.yaml", [*TINY, "chunk_iterations=3"]), tmp_path / "b", quiet=True)
-    pa, pb = (checkpoint.load_policy(tmp_path / d) for d in ("a", "b"))
-    assert leaves_equal(pa.params, pb.params)
-    ma, mb = read_metrics(tmp_path / "a"), read_metrics(tmp_path / "b")
-    assert len(ma) == len(mb) == 6
-    for ra, rb in zip(ma, mb, strict=True):
-        assert {k: v for k, v in ra.items() if k not in CLOCKS} == {k: v for k, v in rb.items() if k not in CLOCKS}
+    ma, _ = assert_same_run(full_run, tmp_path / "b")
+    assert len(ma) == 6

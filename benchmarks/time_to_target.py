@@ -24,8 +24,9 @@ startup loads it instead of compiling (`--no-ahead` turns this off).
 
 Training wall-clock is the sum over every call of every phase (metrics.jsonl's `wall_s`, compiles
 included). A call's startup (building the program, compiling the chunk, drawing the first
-state) is its first chunk's `wall_s` less that chunk's compute time. The evaluation's time is
-shown apart and not counted.
+state) is its first chunk's `wall_s` less that chunk's compute time; the time between chunks is
+the rest that is not compute (`chunk_timings`; every chunk's figures are in the JSON). The
+evaluation's time is shown apart and not counted.
 """
 
 from __future__ import annotations
@@ -40,6 +41,7 @@ import time
 from pathlib import Path
 
 import jax
+import numpy as np
 
 from benchmarks import paper_table
 from benchmarks.common import print_table, write_json
@@ -76,19 +78,43 @@ def done_iterations(run: Path) -> int:
     return checkpoint.manager(run).latest_step() or 0
 
 
-def call_startups(metrics: list[dict], batch: int) -> list[float]:
-    """Each training call's seconds before its first chunk's compute: program build, compile,
-    first state (see `checkpoint.chunk_end` for what a chunk is)."""
-    out = []
-    for i in checkpoint.call_starts(metrics):
-        n = checkpoint.chunk_end(metrics, i) - i + 1
-        out.append(metrics[i]["wall_s"] - n * batch / metrics[i]["steps_per_s"])
+def chunk_timings(metrics: list[dict], batch: int) -> list[dict]:
+    """Each chunk of metrics rows (`checkpoint.chunk_end`; a call's start also ends one): its
+    iterations, env steps/s, compute seconds (iterations x batch / steps/s) and `gap_s`, the
+    wall-clock before that compute not spent in it. For a call's first chunk (`call_start`) the gap
+    is the call's startup (program build, compile, first state); for any other it is the time
+    between chunks (the host's wait for the metrics, the NaN check, a checkpoint's copies)."""
+    starts = checkpoint.call_starts(metrics)
+    out, i = [], 0
+    while i < len(metrics):
+        call_start = i in starts
+        next_call = next((j for j in starts if j > i), len(metrics))
+        end = min(checkpoint.chunk_end(metrics, i), next_call - 1)
+        n, row = end - i + 1, metrics[i]
+        compute = n * batch / row["steps_per_s"]
+        # Each row stamps its own wall_s, microseconds apart: compare first rows with first rows.
+        prev_end = 0.0 if call_start else out[-1]["wall_s"]
+        gap = row["wall_s"] - prev_end - compute
+        out.append(
+            dict(
+                end_iteration=metrics[end].get("iteration"),
+                iterations=n,
+                steps_per_s=row["steps_per_s"],
+                compute_s=compute,
+                gap_s=gap,
+                call_start=call_start,
+                wall_s=row["wall_s"],
+            )
+        )
+        i = end + 1
     return out
 
 
 def phase_summary(run: Path, cfg: config_lib.TrainConfig) -> dict:
     metrics = checkpoint.read_metrics(run)
-    startups = call_startups(metrics, cfg.ppo.batch_size)
+    chunks = chunk_timings(metrics, cfg.ppo.batch_size)
+    startups = [c["gap_s"] for c in chunks if c["call_start"]]
+    between = [c["gap_s"] for c in chunks if not c["call_start"]]
     return dict(
         run=str(run),
         env_steps=metrics[-1]["env_steps"] if metrics else 0,
@@ -96,6 +122,11 @@ def phase_summary(run: Path, cfg: config_lib.TrainConfig) -> dict:
         train_wall_s=paper_table.total_wall_s(metrics),
         calls=len(startups),
         startup_s=startups,
+        compute_s=sum(c["compute_s"] for c in chunks),
+        between_chunks_s=sum(between),
+        max_between_chunks_s=max(between, default=0.0),
+        median_chunk_steps_per_s=float(np.median([c["steps_per_s"] for c in chunks])) if chunks else 0.0,
+        chunks=chunks,
     )
 
 
@@ -243,11 +274,16 @@ def main(argv: list[str] | None = None) -> int:
         print(f"exported {', '.join(export_phases(phases, args.export)) or 'nothing'} to {args.export}")
     rows = [dict(phase=run.name, **phase_summary(run, cfg)) for run, cfg in phases if done_iterations(run)]
     shown = [dict(r, startup_per_call_s=" + ".join(f"{s:.1f}" for s in r["startup_s"])) for r in rows]
-    print_table(shown, ["phase", "iterations", "env_steps", "calls", "startup_per_call_s", "train_wall_s"])
+    cols = ["phase", "iterations", "env_steps", "calls", "startup_per_call_s", "compute_s", "between_chunks_s"]
+    print_table(shown, cols + ["train_wall_s"])
     total_wall = sum(r["train_wall_s"] for r in rows)
     total_steps = sum(r["env_steps"] for r in rows)
     startup = sum(sum(r["startup_s"]) for r in rows)
-    print(f"training: {total_steps:,} env steps, {total_wall / 60:.2f} min wall-clock ({startup:.0f} s of it startup)")
+    between = sum(r["between_chunks_s"] for r in rows)
+    print(
+        f"training: {total_steps:,} env steps, {total_wall / 60:.2f} min wall-clock "
+        f"({startup:.0f} s of it startup, {between:.1f} s between chunks)"
+    )
     result: dict = dict(
         configs=configs,
         overrides=overrides,
@@ -255,6 +291,7 @@ def main(argv: list[str] | None = None) -> int:
         total_env_steps=total_steps,
         total_train_wall_s=total_wall,
         total_startup_s=startup,
+        total_between_chunks_s=between,
         finished=finished,
     )
     if not finished:

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from benchmarks.time_to_target import call_startups, main, phase_configs
+from benchmarks.time_to_target import chunk_timings, main, phase_configs
 from jaxnav.configlib import ConfigError
 
 
@@ -23,15 +23,19 @@ def test_each_phase_starts_from_the_one_before_and_overrides_reach_all(tmp_path)
         phase_configs(["configs/finetune_300.yaml"], tmp_path, [])
 
 
-def test_startup_is_each_calls_first_chunk_wall_less_its_compute():
+def test_startup_and_time_between_chunks_are_the_wall_clock_less_the_compute():
     batch = 1000
-    # Call 1: two chunks of 2 iterations (1 s of compute each, after 30 s of compile; each row
+    # Call 1: two chunks of 2 iterations (about 1 s of compute each, after 30 s of compile; each row
     # stamps its own wall_s); call 2 (a resume, wall_s restarts): one 1-iteration chunk of
     # 0.5 s after 20 s.
     rows = [dict(wall_s=31.0, steps_per_s=2000.0), dict(wall_s=31.001, steps_per_s=2000.0)]
     rows += [dict(wall_s=32.0, steps_per_s=2100.0), dict(wall_s=32.001, steps_per_s=2100.0)]
     rows += [dict(wall_s=20.5, steps_per_s=2000.0)]
-    assert call_startups(rows, batch) == [30.0, 20.0]
+    chunks = chunk_timings(rows, batch)
+    assert [(c["iterations"], c["call_start"]) for c in chunks] == [(2, True), (2, False), (1, True)]
+    # The second chunk: 1 s of wall-clock after the first, 2 x 1000 / 2100 s of it compute.
+    assert [c["gap_s"] for c in chunks] == pytest.approx([30.0, 1.0 - 2000 / 2100, 20.0])
+    assert [c["compute_s"] for c in chunks] == pytest.approx([1.0, 2000 / 2100, 0.5])
 
 
 @pytest.mark.slow
@@ -50,6 +54,12 @@ def test_a_stopped_recipe_goes_on_where_it_stopped_and_is_evaluated(tmp_path, ca
     assert out["total_env_steps"] == 2 * 4096
     assert out["total_train_wall_s"] == pytest.approx(p0["train_wall_s"] + p1["train_wall_s"])
     assert all(0 < s < p0["train_wall_s"] for s in p0["startup_s"])
+    # One-iteration chunks: a phase's wall-clock is its startups, compute and time between chunks.
+    for p in (p0, p1):
+        assert len(p["chunks"]) == 2 and p["median_chunk_steps_per_s"] > 0
+        parts = sum(p["startup_s"]) + p["compute_s"] + p["between_chunks_s"]
+        assert parts == pytest.approx(p["train_wall_s"])
+    assert p1["between_chunks_s"] == p1["max_between_chunks_s"] == p1["chunks"][1]["gap_s"]
     # A third call trains nothing; a phase left unfinished under another config is refused.
     assert main([*args, "--json", str(tmp_path / "c.json")]) == 0
     assert json.loads((tmp_path / "c.json").read_text())["phases"] == out["phases"]

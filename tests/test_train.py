@@ -80,6 +80,16 @@ def test_resume_continues_bit_for_bit(tmp_path, tiny_cfg, one_chunk_run, full_ru
     ma, mb = assert_same_run(full_run, tmp_path / "b")
     assert [r["iteration"] for r in mb] == [1, 2, 3, 4, 5, 6]
     assert checkpoint.call_starts(ma) == [0] and checkpoint.call_starts(mb) == [0, 2]  # the resume is a call
+    # The rows say where each chunk and call began (how benchmarks.time_to_target splits a run).
+    from benchmarks.time_to_target import chunk_timings
+
+    chunks = chunk_timings(mb, tiny_cfg.ppo.batch_size)
+    assert [(c["end_iteration"], c["iterations"], c["call_start"]) for c in chunks] == [
+        (2, 2, True),
+        (4, 2, True),
+        (6, 2, False),
+    ]
+    assert all(0 < c["compute_s"] and 0 < c["compute_s"] + c["gap_s"] <= c["wall_s"] for c in chunks)
     # The whole train state round-trips, not just the params.
     mgr = checkpoint.manager(full_run)
     from jaxnav.train import build_program

@@ -85,28 +85,26 @@ def chunk_timings(metrics: list[dict], batch: int) -> list[dict]:
     is the call's startup (program build, compile, first state); for any other it is the time
     between chunks (the host's wait for the metrics, the NaN check, a checkpoint's copies)."""
     starts = checkpoint.call_starts(metrics)
-    out, i = [], 0
-    while i < len(metrics):
-        call_start = i in starts
-        next_call = next((j for j in starts if j > i), len(metrics))
-        end = min(checkpoint.chunk_end(metrics, i), next_call - 1)
-        n, row = end - i + 1, metrics[i]
-        compute = n * batch / row["steps_per_s"]
-        # Each row stamps its own wall_s, microseconds apart: compare first rows with first rows.
-        prev_end = 0.0 if call_start else out[-1]["wall_s"]
-        gap = row["wall_s"] - prev_end - compute
-        out.append(
-            dict(
-                end_iteration=metrics[end].get("iteration"),
-                iterations=n,
-                steps_per_s=row["steps_per_s"],
-                compute_s=compute,
-                gap_s=gap,
-                call_start=call_start,
-                wall_s=row["wall_s"],
+    out = []
+    for first, stop in zip(starts, [*starts[1:], len(metrics)], strict=True):
+        i, prev_end = first, 0.0  # every call starts its clock at 0
+        while i < stop:
+            end = min(checkpoint.chunk_end(metrics, i), stop - 1)
+            n, row = end - i + 1, metrics[i]
+            compute = n * batch / row["steps_per_s"]
+            # Each row stamps its own wall_s, microseconds apart: compare first rows with first rows.
+            out.append(
+                dict(
+                    end_iteration=metrics[end].get("iteration"),
+                    iterations=n,
+                    steps_per_s=row["steps_per_s"],
+                    compute_s=compute,
+                    gap_s=row["wall_s"] - prev_end - compute,
+                    call_start=i == first,
+                    wall_s=row["wall_s"],
+                )
             )
-        )
-        i = end + 1
+            prev_end, i = row["wall_s"], end + 1
     return out
 
 

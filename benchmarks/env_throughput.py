@@ -7,7 +7,12 @@ Each variant runs `--steps` env steps in one jitted `lax.scan`; compile time is 
 separately and steps/s is the median of `--reps` timed repetitions after a warm-up.
 Variants: `env` (VecNavEnv.step: physics + LiDAR + reward + auto-reset), `env-no-reset`
 (vmapped NavEnv.step), `brute-lidar` (env with every obstacle slot tested), `physics`
-(controller + mjx.step substeps only, the floor for this physics).
+(controller + mjx.step substeps only, the floor for this physics). A `-eulerdamp` suffix
+(`env-eulerdamp`, `physics-eulerdamp`) turns MuJoCo's default Euler damping re-solve back on,
+the model before session 56, so that one run can A/B the flag (same trajectories, tested);
+`env-in-range` is `env` with `lidar.cull=in_range` (a prefix sum picks the slots, no top_k);
+an `-unroll` suffix (`env-unroll`, `env-in-range-unroll`, `physics-unroll`) unrolls the physics
+substeps (`unroll_substeps=true`).
 """
 
 from __future__ import annotations
@@ -17,6 +22,8 @@ import dataclasses
 
 import jax
 import jax.numpy as jnp
+import mujoco
+from mujoco import mjx
 
 from benchmarks.common import compile_and_time, device_name, median, print_table, versions, write_json
 from jaxnav.env import EnvConfig, NavEnv
@@ -50,6 +57,26 @@ def physics_fn(env: NavEnv, steps: int):
     return run
 
 
+def make_env(variant: str, base: EnvConfig) -> tuple[NavEnv, str]:
+    """(env, program) for a variant: a program (`env`, `env-no-reset`, `physics`), `brute-lidar`
+    or `env-in-range`, then any of the suffixes `-unroll` and `-eulerdamp`."""
+    cfg, flags = base, set()
+    while suffix := next((x for x in ("-eulerdamp", "-unroll") if variant.endswith(x)), None):
+        variant, flags = variant.removesuffix(suffix), flags | {suffix}
+    if "-unroll" in flags:
+        cfg = dataclasses.replace(cfg, unroll_substeps=True)
+    lidar = {"brute-lidar": dict(cull_k=0), "env-in-range": dict(cull="in_range")}.get(variant)
+    if lidar is not None:
+        cfg, variant = dataclasses.replace(cfg, lidar=dataclasses.replace(cfg.lidar, **lidar)), "env"
+    if variant not in ("env", "env-no-reset", "physics"):
+        raise SystemExit(f"unknown variant {variant!r}")
+    env = NavEnv(cfg)
+    if "-eulerdamp" in flags:  # MuJoCo's default, the model before session 56
+        env._mj_model.opt.disableflags &= ~int(mujoco.mjtDisableBit.mjDSBL_EULERDAMP)
+        env._model = mjx.put_model(env._mj_model, impl="jax")
+    return env, variant
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--num-envs", type=int, nargs="+", default=[1024])
@@ -67,15 +94,12 @@ def main() -> None:
         for n in args.num_envs:
             base = EnvConfig(num_obstacles=args.obstacles, max_obstacles=slots)
             for variant in args.variants:
-                cfg = base
-                if variant == "brute-lidar":
-                    cfg = dataclasses.replace(base, lidar=dataclasses.replace(base.lidar, cull_k=0))
-                env = NavEnv(cfg)
+                env, kind = make_env(variant, base)
                 vec = VecNavEnv(env, n)
                 state = jax.jit(vec.reset)(jax.random.key(0))
-                if variant == "physics":
+                if kind == "physics":
                     fn = physics_fn(env, args.steps)
-                elif variant == "env-no-reset":
+                elif kind == "env-no-reset":
                     fn = rollout_fn(jax.vmap(env.step), args.steps)
                 else:
                     fn = rollout_fn(vec.step, args.steps)
@@ -85,7 +109,7 @@ def main() -> None:
                     variant=variant,
                     slots=slots,
                     num_envs=n,
-                    substeps=cfg.policy_substeps,
+                    substeps=env.config.policy_substeps,
                     compile_s=compile_s,
                     steps_per_s=sps,
                     times_s=times,

@@ -103,10 +103,15 @@ def actuator_xml(cfg: QuadrotorConfig) -> str:
 
 
 def model_xml(cfg: QuadrotorConfig) -> str:
-    """A standalone MJCF of the drone alone, contacts off (collisions are analytic)."""
+    """A standalone MJCF of the drone alone, contacts off (collisions are analytic).
+
+    `eulerdamp` is off because the free joint has no damping: the Euler integrator would only
+    factor the same mass matrix again and solve for the same qacc (bit for bit, tested), which
+    MJX does unconditionally, about an eighth of a physics substep.
+    """
     return f"""<mujoco model="quadrotor">
   <option timestep="{cfg.timestep}" integrator="Euler" gravity="0 0 {-GRAVITY}">
-    <flag contact="disable"/>
+    <flag contact="disable" eulerdamp="disable"/>
   </option>
   <worldbody>{body_xml(cfg)}
   </worldbody>

@@ -9,10 +9,7 @@ Variants: `env` (VecNavEnv.step: physics + LiDAR + reward + auto-reset), `env-no
 (vmapped NavEnv.step), `brute-lidar` (env with every obstacle slot tested), `physics`
 (controller + mjx.step substeps only, the floor for this physics). A `-eulerdamp` suffix
 (`env-eulerdamp`, `physics-eulerdamp`) turns MuJoCo's default Euler damping re-solve back on,
-the model before session 56, so that one run can A/B the flag (same trajectories, tested);
-`env-in-range` is `env` with `lidar.cull=in_range` (a prefix sum picks the slots, no top_k);
-an `-unroll` suffix (`env-unroll`, `env-in-range-unroll`, `physics-unroll`) unrolls the physics
-substeps (`unroll_substeps=true`).
+the model before session 56, so that one run can A/B the flag (same trajectories, tested).
 """
 
 from __future__ import annotations
@@ -58,23 +55,19 @@ def physics_fn(env: NavEnv, steps: int):
 
 
 def make_env(variant: str, base: EnvConfig) -> tuple[NavEnv, str]:
-    """(env, program) for a variant: a program (`env`, `env-no-reset`, `physics`), `brute-lidar`
-    or `env-in-range`, then any of the suffixes `-unroll` and `-eulerdamp`."""
-    cfg, flags = base, set()
-    while suffix := next((x for x in ("-eulerdamp", "-unroll") if variant.endswith(x)), None):
-        variant, flags = variant.removesuffix(suffix), flags | {suffix}
-    if "-unroll" in flags:
-        cfg = dataclasses.replace(cfg, unroll_substeps=True)
-    lidar = {"brute-lidar": dict(cull_k=0), "env-in-range": dict(cull="in_range")}.get(variant)
-    if lidar is not None:
-        cfg, variant = dataclasses.replace(cfg, lidar=dataclasses.replace(cfg.lidar, **lidar)), "env"
-    if variant not in ("env", "env-no-reset", "physics"):
+    """(env, program) for a variant: `env`, `env-no-reset`, `brute-lidar` or `physics`, each
+    optionally with the suffix `-eulerdamp`."""
+    kind = variant.removesuffix("-eulerdamp")
+    cfg = base
+    if kind == "brute-lidar":
+        cfg, kind = dataclasses.replace(base, lidar=dataclasses.replace(base.lidar, cull_k=0)), "env"
+    if kind not in ("env", "env-no-reset", "physics"):
         raise SystemExit(f"unknown variant {variant!r}")
     env = NavEnv(cfg)
-    if "-eulerdamp" in flags:  # MuJoCo's default, the model before session 56
+    if variant.endswith("-eulerdamp"):  # MuJoCo's default, the model before session 56
         env._mj_model.opt.disableflags &= ~int(mujoco.mjtDisableBit.mjDSBL_EULERDAMP)
         env._model = mjx.put_model(env._mj_model, impl="jax")
-    return env, variant
+    return env, kind
 
 
 def main() -> None:

@@ -31,9 +31,6 @@ class EnvConfig:
     max_speed: float = param(4.0, lo=0.0, hi=20.0, lo_open=True, unit="m/s", doc="horizontal command bound v_max")
     max_vertical_speed: float = param(1.0, lo=0.0, hi=10.0, lo_open=True, unit="m/s")
     policy_substeps: int = param(4, lo=1, hi=100, doc="physics steps per policy step")
-    # Unrolled, the substeps compile into one straight program that XLA can fuse across; as a
-    # loop, a GPU evaluates and copies back a loop condition per substep. Same trajectories.
-    unroll_substeps: bool = param(False)
     max_episode_seconds: float = param(30.0, lo=0.0, lo_open=True, unit="s")
     goal_radius: float = param(0.5, lo=0.0, lo_open=True, unit="m")
     height_band: tuple[float, float] = param((1.0, 2.0), lo=0.0, unit="m", doc="[z_min, z_max] of r_height")
@@ -275,8 +272,7 @@ class NavEnv(Env):
             thrusts = controller.rotor_thrusts(d.qpos[3:7], d.qvel[:3], d.qvel[3:], vel_cmd, yaw_cmd, self._ctrl)
             return mjx.step(self._model, d.replace(ctrl=thrusts)), None
 
-        n = self.config.policy_substeps
-        return jax.lax.scan(substep, data, None, length=n, unroll=n if self.config.unroll_substeps else 1)[0]
+        return jax.lax.scan(substep, data, None, length=self.config.policy_substeps)[0]
 
     def _scan(self, world: forest.Forest, data: mjx.Data) -> tuple[jax.Array, jax.Array]:
         """(sensor reading incl. the ground, obstacle-only distances) [36, 4] each."""

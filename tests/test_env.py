@@ -256,19 +256,3 @@ def test_replacing_counts_refills_the_forest_config():
     assert (cfg.forest.num_obstacles, cfg.forest.max_obstacles) == (30, 32)
     with pytest.raises(ConfigError, match="forest.num_obstacles"):
         EnvConfig(num_obstacles=20, max_obstacles=32, forest=ForestConfig(num_obstacles=10, max_obstacles=32))
-
-
-def test_unrolled_substeps_fly_the_same_trajectory(base):
-    """`unroll_substeps` changes how the step compiles, not what it computes."""
-    unrolled = NavEnv(EnvConfig(num_obstacles=8, max_obstacles=8, unroll_substeps=True))
-    looped = NavEnv(EnvConfig(num_obstacles=8, max_obstacles=8))
-
-    def run(env):
-        def body(s, _):
-            return env.step(s, HOLD_2MS), s.pipeline_state.qpos
-
-        return jax.jit(lambda s: jax.lax.scan(body, s, None, length=20)[1])(base)
-
-    a, b = np.asarray(run(unrolled)), np.asarray(run(looped))
-    assert np.abs(a[-1, :2] - a[0, :2]).max() > 0.2  # it flew
-    np.testing.assert_allclose(a, b, rtol=0, atol=1e-5)

@@ -95,40 +95,17 @@ def test_inactive_obstacles_are_invisible():
 
 
 @pytest.mark.parametrize("slots", [300, 1000])
-@pytest.mark.parametrize("cull", ["nearest", "in_range"])
-def test_culled_scan_equals_brute_force(slots, cull):
+def test_culled_scan_equals_brute_force(slots):
     rng = np.random.default_rng(7)
     f = forest.sample(jax.random.key(5), forest.ForestConfig(num_obstacles=300, max_obstacles=slots))
     pos = free_positions(rng, f, 64)
     quat = random_quats(rng, 64).astype(np.float32)
-    culled = lidar.LidarConfig(cull_k=32, cull=cull)
+    culled = lidar.LidarConfig(cull_k=32)
     brute = lidar.LidarConfig(cull_k=0)
     run = lambda cfg: np.asarray(jax.jit(jax.vmap(lambda p, q: lidar.scan(f, p, q, cfg)))(pos, quat))
     # 0.1 mm: float32 rounding differs with XLA's optimisation level (3e-5 m seen unoptimised);
     # a beam that missed its nearest cylinder would be off by centimetres or more.
     np.testing.assert_allclose(run(culled), run(brute), atol=1e-4)
-
-
-def test_in_range_slots_are_the_first_in_range():
-    rng = np.random.default_rng(2)
-    n = 40
-    f = forest.Forest(
-        xy=jnp.asarray(rng.uniform(-6, 6, (n, 2)), jnp.float32),
-        radius=jnp.full(n, 0.3),
-        height=jnp.full(n, 3.0),
-        active=jnp.asarray(rng.random(n) < 0.8),
-        start=jnp.zeros(3),
-        goal=jnp.zeros(3),
-    )
-    pos = jnp.array([0.5, -0.5, 1.5])
-    gap = np.linalg.norm(np.asarray(f.xy) - np.asarray(pos[:2]), axis=-1) - 0.3
-    inside = np.flatnonzero(np.asarray(f.active) & (gap <= 4.0))
-    assert 8 < len(inside) < 30  # this forest has fewer in range than 30 slots, more than 8
-    for k in (8, 30):  # more in range than k (the first k by slot), and fewer (padded)
-        idx = np.asarray(lidar.in_range_slots(f, pos, k, 4.0))
-        want = np.full(k, n)
-        want[: min(k, len(inside))] = inside[:k]
-        np.testing.assert_array_equal(idx, want)
 
 
 def test_proximity_range():

@@ -27,12 +27,8 @@ class LidarConfig:
     # altitude, which the proprioceptive state (goal direction, attitude, rates) lacks.
     elevations_deg: tuple[float, ...] = param((-30.0, -10.0, 0.0, 10.0), lo=-90.0, hi=90.0, unit="deg")
     range: float = param(4.0, lo=0.0, lo_open=True, unit="m")
-    # Obstacles tested per scan: `cull_k` of them (0 tests all slots), chosen by `cull`:
-    # "nearest" by horizontal gap (a top_k), or "in_range", the first `cull_k` slots within
-    # range (a prefix sum, no sort). Both give the exact scan while at most `cull_k` obstacles
-    # are within range; past that "nearest" drops the farthest, "in_range" the last slots.
+    # Obstacles tested per scan: the nearest `cull_k` by horizontal gap; 0 tests all slots.
     cull_k: int = param(32, lo=0, hi=4096)
-    cull: str = param("nearest", choices=("nearest", "in_range"))
 
     def __post_init__(self) -> None:
         validate(self)
@@ -92,15 +88,6 @@ def nearest_slots(forest: Forest, pos: jax.Array, k: int) -> jax.Array:
     return jax.lax.top_k(-gap, k)[1]
 
 
-def in_range_slots(forest: Forest, pos: jax.Array, k: int, reach: float) -> jax.Array:
-    """Indices [k] of the first k active cylinders (by slot) with a horizontal gap <= `reach`
-    to `pos`, padded with the slot count when fewer are in range."""
-    gap = jnp.linalg.norm(forest.xy - pos[:2], axis=-1) - forest.radius
-    rank = jnp.cumsum(forest.active & (gap <= reach))  # the j-th slot in range has rank j
-    # Where rank first reaches j, for j = 1..k: compares [k, slots] and sums, sort-free.
-    return jnp.searchsorted(rank, jnp.arange(1, k + 1), method="compare_all")
-
-
 def scan_split(forest: Forest, pos: jax.Array, quat: jax.Array, cfg: LidarConfig) -> tuple[jax.Array, jax.Array]:
     """(obstacle distances, ground distances) (m), each [num_azimuth, num_elevation], clipped
     to cfg.range. The sensor reading is their minimum (`scan`); rewards and costs use the
@@ -108,14 +95,8 @@ def scan_split(forest: Forest, pos: jax.Array, quat: jax.Array, cfg: LidarConfig
     dirs = world_directions(quat, cfg).reshape(-1, 3)  # [M, 3]
     n_slots = forest.xy.shape[0]
     if 0 < cfg.cull_k < n_slots:
-        if cfg.cull == "nearest":
-            idx = nearest_slots(forest, pos, cfg.cull_k)
-            active = forest.active[idx]
-        else:
-            idx = in_range_slots(forest, pos, cfg.cull_k, cfg.range)
-            active = idx < n_slots
-            idx = jnp.minimum(idx, n_slots - 1)
-        xy, radius, height = forest.xy[idx], forest.radius[idx], forest.height[idx]
+        idx = nearest_slots(forest, pos, cfg.cull_k)
+        xy, radius, height, active = forest.xy[idx], forest.radius[idx], forest.height[idx], forest.active[idx]
     else:
         xy, radius, height, active = forest.xy, forest.radius, forest.height, forest.active
     # Obstacles whose horizontal gap exceeds the range cannot be hit; masking them is free.

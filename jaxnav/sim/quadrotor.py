@@ -105,9 +105,9 @@ def actuator_xml(cfg: QuadrotorConfig) -> str:
 def model_xml(cfg: QuadrotorConfig) -> str:
     """A standalone MJCF of the drone alone, contacts off (collisions are analytic).
 
-    `eulerdamp` is off because the free joint has no damping: the Euler integrator would only
-    factor the same mass matrix again and solve for the same qacc (bit for bit, tested), which
-    MJX does unconditionally, about an eighth of a physics substep.
+    `eulerdamp` is off because the free joint has no damping: MJX's Euler step would factor
+    the same mass matrix again and solve for the same qacc (bit for bit, tested). That is 1.2x
+    the physics on a CPU, and no measurable change on an H100 (XLA may share the factor).
     """
     return f"""<mujoco model="quadrotor">
   <option timestep="{cfg.timestep}" integrator="Euler" gravity="0 0 {-GRAVITY}">

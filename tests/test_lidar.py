@@ -43,14 +43,18 @@ def test_beam_directions():
     np.testing.assert_allclose(np.rad2deg(np.arcsin(dirs[0, :, 2])), [-30, -10, 0, 10], atol=1e-4)
 
 
+CASTS = ("pairs", "per_obstacle")
+
+
+@pytest.mark.parametrize("cast", CASTS)
 @pytest.mark.parametrize("seed", [0, pytest.param(1, marks=pytest.mark.slow), pytest.param(2, marks=pytest.mark.slow)])
-def test_lidar_matches_mj_ray(seed):
+def test_lidar_matches_mj_ray(seed, cast):
     rng = np.random.default_rng(seed)
     f = forest.sample(jax.random.key(seed), forest.ForestConfig(num_obstacles=300))
     m = mujoco.MjModel.from_xml_string(forest.to_mjcf(f))
     d = mujoco.MjData(m)
     mujoco.mj_forward(m, d)
-    cfg = lidar.LidarConfig()
+    cfg = lidar.LidarConfig(cast=cast)
     # Positions near obstacles make the test bite: most beams should hit something.
     pos = free_positions(rng, f, 24)
     quat = random_quats(rng, 24).astype(np.float32)
@@ -61,7 +65,8 @@ def test_lidar_matches_mj_ray(seed):
     np.testing.assert_array_less(np.abs(ours - ref), 1e-3)
 
 
-def test_top_caps_and_ground_hits():
+@pytest.mark.parametrize("cast", CASTS)
+def test_top_caps_and_ground_hits(cast):
     f = forest.Forest(
         xy=jnp.array([[2.0, 0.0]]),
         radius=jnp.array([0.5]),
@@ -70,7 +75,7 @@ def test_top_caps_and_ground_hits():
         start=jnp.zeros(3),
         goal=jnp.zeros(3),
     )
-    cfg = lidar.LidarConfig(elevations_deg=(-45.0, 0.0), num_azimuth=4, range=10.0)
+    cfg = lidar.LidarConfig(elevations_deg=(-45.0, 0.0), num_azimuth=4, range=10.0, cast=cast)
     level = jnp.array([1.0, 0.0, 0.0, 0.0])
     # From (0, 0, 2.5) the -45 deg beam along +x lands on the cap at x = 1.5 (z = 1): t = 1.5 sqrt 2.
     dist = np.asarray(lidar.scan(f, jnp.array([0.0, 0.0, 2.5]), level, cfg))
@@ -94,13 +99,14 @@ def test_inactive_obstacles_are_invisible():
     assert float(dist[0, 1]) == pytest.approx(4.0)
 
 
+@pytest.mark.parametrize("cast", CASTS)
 @pytest.mark.parametrize("slots", [300, 1000])
-def test_culled_scan_equals_brute_force(slots):
+def test_culled_scan_equals_brute_force(slots, cast):
     rng = np.random.default_rng(7)
     f = forest.sample(jax.random.key(5), forest.ForestConfig(num_obstacles=300, max_obstacles=slots))
     pos = free_positions(rng, f, 64)
     quat = random_quats(rng, 64).astype(np.float32)
-    culled = lidar.LidarConfig(cull_k=32)
+    culled = lidar.LidarConfig(cull_k=32, cast=cast)
     brute = lidar.LidarConfig(cull_k=0)
     run = lambda cfg: np.asarray(jax.jit(jax.vmap(lambda p, q: lidar.scan(f, p, q, cfg)))(pos, quat))
     # 0.1 mm: float32 rounding differs with XLA's optimisation level (3e-5 m seen unoptimised);

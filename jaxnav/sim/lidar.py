@@ -29,6 +29,10 @@ class LidarConfig:
     range: float = param(4.0, lo=0.0, lo_open=True, unit="m")
     # Obstacles tested per scan: the nearest `cull_k` by horizontal gap; 0 tests all slots.
     cull_k: int = param(32, lo=0, hi=4096)
+    # How the beams meet the obstacles (same distances to float rounding): "pairs" builds
+    # [beams, obstacles] tensors and takes their minimum; "per_obstacle" keeps a running minimum
+    # over the obstacles one at a time, unrolled (no such tensor; 4.5x the scans/s on a CPU).
+    cast: str = param("pairs", choices=("pairs", "per_obstacle"))
 
     def __post_init__(self) -> None:
         validate(self)
@@ -56,29 +60,42 @@ def world_directions(quat: jax.Array, cfg: LidarConfig) -> jax.Array:
     return beam_directions(cfg) @ quat_to_mat(quat).T
 
 
-def _cylinder_hits(origin: jax.Array, dirs: jax.Array, xy, radius, height, valid) -> jax.Array:
-    """Nearest hit distance per beam against K cylinders; dirs [M, 3] -> [M] (inf for no hit)."""
-    p = origin[:2] - xy  # [K, 2]: sensor relative to each axis
-    u = dirs[:, None, :]  # [M, 1, 3]
-    a = u[..., 0] ** 2 + u[..., 1] ** 2  # [M, 1]
-    b = u[..., 0] * p[:, 0] + u[..., 1] * p[:, 1]  # [M, K]
-    c = jnp.sum(p**2, axis=-1) - radius**2  # [K]
+def _hit_distance(origin: jax.Array, u: jax.Array, p: jax.Array, radius, height) -> jax.Array:
+    """Distance along unit beams `u` [..., 3] to a cylinder's side or top cap, inf for a miss.
+
+    p: sensor relative to the cylinder's axis [..., 2]; u, p, radius and height broadcast."""
+    ux, uy, uz = u[..., 0], u[..., 1], u[..., 2]
+    px, py = p[..., 0], p[..., 1]
+    a = ux**2 + uy**2
+    b = ux * px + uy * py
+    c = px**2 + py**2 - radius**2
     disc = b**2 - a * c
     # Entry root written as c / (-b + sqrt(disc)): no cancellation for grazing beams.
     t_side = c / jnp.maximum(-b + jnp.sqrt(jnp.maximum(disc, 0.0)), 1e-12)
-    z_side = origin[2] + t_side * u[..., 2]
+    z_side = origin[2] + t_side * uz
     side = (c > 0) & (b < 0) & (disc >= 0) & (z_side >= 0.0) & (z_side <= height)
     # Top cap, seen from above only (a sensor below the top and outside the side sees the side).
-    uz = u[..., 2]
     t_cap = (height - origin[2]) / jnp.where(uz < 0, uz, -1.0)
-    q = p + t_cap[..., None] * u[..., :2]
-    cap = (uz < 0) & (origin[2] >= height) & (jnp.sum(q**2, axis=-1) <= radius**2)
+    qx, qy = px + t_cap * ux, py + t_cap * uy
+    cap = (uz < 0) & (origin[2] >= height) & (qx**2 + qy**2 <= radius**2)
     # A sensor inside a cylinder sees it at distance 0 (that is a collision anyway).
     inside = (c <= 0) & (origin[2] <= height) & (origin[2] >= 0.0)
     t = jnp.where(side, t_side, jnp.inf)
     t = jnp.where(cap, jnp.minimum(t, t_cap), t)
-    t = jnp.where(inside, 0.0, t)
-    return jnp.min(jnp.where(valid, t, jnp.inf), axis=-1)
+    return jnp.where(inside, 0.0, t)
+
+
+def _cylinder_hits(origin: jax.Array, dirs: jax.Array, xy, radius, height, valid, cast: str = "pairs") -> jax.Array:
+    """Nearest hit distance per beam against K cylinders; dirs [M, 3] -> [M] (inf for no hit)."""
+    p = origin[:2] - xy  # [K, 2]: sensor relative to each axis
+    if cast == "pairs":
+        t = _hit_distance(origin, dirs[:, None, :], p, radius, height)  # [M, K]
+        return jnp.min(jnp.where(valid, t, jnp.inf), axis=-1)
+    best = jnp.full(dirs.shape[:1], jnp.inf)
+    for k in range(xy.shape[0]):  # unrolled: XLA fuses the K steps, no [M, K] tensor
+        t = _hit_distance(origin, dirs, p[k], radius[k], height[k])
+        best = jnp.minimum(best, jnp.where(valid[k], t, jnp.inf))
+    return best
 
 
 def nearest_slots(forest: Forest, pos: jax.Array, k: int) -> jax.Array:
@@ -101,7 +118,7 @@ def scan_split(forest: Forest, pos: jax.Array, quat: jax.Array, cfg: LidarConfig
         xy, radius, height, active = forest.xy, forest.radius, forest.height, forest.active
     # Obstacles whose horizontal gap exceeds the range cannot be hit; masking them is free.
     reach = jnp.linalg.norm(xy - pos[:2], axis=-1) - radius <= cfg.range
-    t = _cylinder_hits(pos, dirs, xy, radius, height, active & reach)
+    t = _cylinder_hits(pos, dirs, xy, radius, height, active & reach, cfg.cast)
     down = dirs[:, 2] < 0
     t_ground = jnp.where(down, -pos[2] / jnp.where(down, dirs[:, 2], -1.0), jnp.inf)
     t_ground = jnp.where(pos[2] >= 0, t_ground, 0.0)

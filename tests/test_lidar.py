@@ -86,6 +86,15 @@ def test_top_caps_and_ground_hits(cast):
     assert float(lidar.scan(f, jnp.array([0.0, 0.0, 0.5]), level, cfg)[0, 1]) == pytest.approx(1.5, abs=1e-5)
 
 
+@pytest.mark.parametrize("cull_k", [0, 129])
+def test_per_obstacle_cast_needs_a_small_cull(cull_k):
+    from jaxnav.configlib import ConfigError
+
+    with pytest.raises(ConfigError, match=r"LidarConfig.cull_k=.*\[1, 128\]"):
+        lidar.LidarConfig(cast="per_obstacle", cull_k=cull_k)
+    lidar.LidarConfig(cast="pairs", cull_k=cull_k)  # the pairs cast takes any cull
+
+
 def test_inactive_obstacles_are_invisible():
     f = forest.Forest(
         xy=jnp.array([[2.0, 0.0]]),

@@ -13,7 +13,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxnav.configlib import param, validate
+from jaxnav.configlib import ConfigError, param, validate
 from jaxnav.sim.forest import Forest
 from jaxnav.sim.math import quat_to_mat
 
@@ -36,6 +36,13 @@ class LidarConfig:
 
     def __post_init__(self) -> None:
         validate(self)
+        # The running minimum is unrolled over the tested obstacles: all slots (cull_k=0, up to
+        # thousands) would make a program that takes minutes to compile.
+        if self.cast == "per_obstacle" and not 1 <= self.cull_k <= 128:
+            raise ConfigError(
+                f"LidarConfig.cull_k={self.cull_k} with cast='per_obstacle': must be in [1, 128] "
+                "(the cast is unrolled over the tested obstacles); use cast='pairs' to test more"
+            )
 
     @property
     def num_elevation(self) -> int:

@@ -12,7 +12,9 @@ Variants: `env` (VecNavEnv.step: physics + LiDAR + reward + auto-reset), `env-no
 the model before session 56, so that one run can A/B the flag (same trajectories, tested).
 `env-per-obstacle` sets `lidar.cast=per_obstacle`; `env-cast55` casts with session 55's
 `_cylinder_hits` (kept below for the A/B: [beams, obstacles, 2] sums where the current one
-writes x and y apart).
+writes x and y apart). `lidar`, `lidar-per-obstacle` and `lidar-cast55` time the scans alone
+(cull + cast + ground, at positions jittered around the drones), so that "steps/s" there are
+scans of every drone per second.
 """
 
 from __future__ import annotations
@@ -59,6 +61,24 @@ def physics_fn(env: NavEnv, steps: int):
     return run
 
 
+def lidar_fn(env: NavEnv, steps: int):
+    """`env._scan` alone at positions jittered around the drones' (the step's LiDAR share)."""
+
+    def run(state, key):
+        world, d = state.info["forest"], state.pipeline_state
+        scan = jax.vmap(env._scan)
+
+        def body(acc, k):
+            noise = jax.random.uniform(k, (d.qpos.shape[0], 3), minval=-0.5, maxval=0.5)
+            obstacles, ground = scan(world, d.replace(qpos=d.qpos.at[:, :3].add(noise)))
+            return acc + jnp.sum(obstacles) + jnp.sum(ground), None
+
+        acc, _ = jax.lax.scan(body, jnp.zeros(()), jax.random.split(key, steps))
+        return acc
+
+    return run
+
+
 def _cylinder_hits_55(origin, dirs, xy, radius, height, valid, cast="pairs"):
     """Session 55's cast (commit 9ee9210), verbatim but for the unused `cast`."""
     p = origin[:2] - xy  # [K, 2]: sensor relative to each axis
@@ -83,9 +103,9 @@ def _cylinder_hits_55(origin, dirs, xy, radius, height, valid, cast="pairs"):
 
 @contextlib.contextmanager
 def lidar_cast(variant: str):
-    """Session 55's cast in place of the current one while `env-cast55` traces."""
+    """Session 55's cast in place of the current one while a `-cast55` variant traces."""
     current = lidar._cylinder_hits
-    if variant == "env-cast55":
+    if variant.endswith("-cast55"):
         lidar._cylinder_hits = _cylinder_hits_55
     try:
         yield
@@ -95,7 +115,8 @@ def lidar_cast(variant: str):
 
 def make_env(variant: str, base: EnvConfig) -> tuple[NavEnv, str]:
     """(env, program) for a variant: `env`, `env-no-reset`, `brute-lidar`, `env-per-obstacle`,
-    `env-cast55` or `physics`, each optionally with the suffix `-eulerdamp`."""
+    `env-cast55`, `physics`, `lidar`, `lidar-per-obstacle` or `lidar-cast55`, each optionally
+    with the suffix `-eulerdamp`."""
     kind = variant.removesuffix("-eulerdamp")
     cfg = base
     if kind == "brute-lidar":
@@ -104,7 +125,11 @@ def make_env(variant: str, base: EnvConfig) -> tuple[NavEnv, str]:
         cfg, kind = dataclasses.replace(base, lidar=dataclasses.replace(base.lidar, cast="per_obstacle")), "env"
     elif kind == "env-cast55":
         kind = "env"
-    if kind not in ("env", "env-no-reset", "physics"):
+    elif kind in ("lidar-per-obstacle", "lidar-cast55"):
+        if kind == "lidar-per-obstacle":
+            cfg = dataclasses.replace(base, lidar=dataclasses.replace(base.lidar, cast="per_obstacle"))
+        kind = "lidar"
+    if kind not in ("env", "env-no-reset", "physics", "lidar"):
         raise SystemExit(f"unknown variant {variant!r}")
     env = NavEnv(cfg)
     if variant.endswith("-eulerdamp"):  # MuJoCo's default, the model before session 56
@@ -136,6 +161,8 @@ def main() -> None:
                     state = jax.jit(vec.reset)(jax.random.key(0))
                     if kind == "physics":
                         fn = physics_fn(env, args.steps)
+                    elif kind == "lidar":
+                        fn = lidar_fn(env, args.steps)
                     elif kind == "env-no-reset":
                         fn = rollout_fn(jax.vmap(env.step), args.steps)
                     else:

@@ -127,3 +127,23 @@ def test_proximity_range():
     cfg = lidar.LidarConfig()
     p = lidar.proximity(jnp.array([0.0, 1.0, 4.0]), cfg)
     np.testing.assert_allclose(p, [1.0, 0.75, 0.0])
+
+
+def test_the_benchmarks_session_55_cast_is_the_same_function():
+    """The env_throughput A/B (`-cast55` variants) must compare like with like."""
+    from benchmarks.env_throughput import _cylinder_hits_55, lidar_cast
+
+    rng = np.random.default_rng(3)
+    f = forest.sample(jax.random.key(3), forest.ForestConfig(num_obstacles=300))
+    pos = free_positions(rng, f, 64)
+    quat = random_quats(rng, 64).astype(np.float32)
+    cfg = lidar.LidarConfig()
+    # A fresh function per trace: jit caches on the function, not on what it calls.
+    run = lambda: np.asarray(jax.jit(jax.vmap(lambda p, q: lidar.scan(f, p, q, cfg)))(pos, quat))
+    now = run()
+    with lidar_cast("env-cast55"):
+        assert lidar._cylinder_hits is _cylinder_hits_55
+        old = run()
+    assert lidar._cylinder_hits is not _cylinder_hits_55
+    assert np.mean(now < cfg.range) > 0.2  # most beams hit something: the comparison bites
+    np.testing.assert_allclose(now, old, atol=1e-4)

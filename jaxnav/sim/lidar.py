@@ -31,7 +31,7 @@ class LidarConfig:
     cull_k: int = param(32, lo=0, hi=4096)
     # How the beams meet the obstacles (same distances to float rounding): "pairs" builds
     # [beams, obstacles] tensors and takes their minimum; "per_obstacle" keeps a running minimum
-    # over the obstacles one at a time, unrolled (no such tensor; 4.5x the scans/s on a CPU).
+    # over the obstacles one at a time, unrolled (no such tensor; figures in benchmarks/RESULTS.md).
     cast: str = param("pairs", choices=("pairs", "per_obstacle"))
 
     def __post_init__(self) -> None:

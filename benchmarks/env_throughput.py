@@ -117,21 +117,16 @@ def make_env(variant: str, base: EnvConfig) -> tuple[NavEnv, str]:
     """(env, program) for a variant: `env`, `env-no-reset`, `brute-lidar`, `env-per-obstacle`,
     `env-cast55`, `physics`, `lidar`, `lidar-per-obstacle` or `lidar-cast55`, each optionally
     with the suffix `-eulerdamp`."""
-    kind = variant.removesuffix("-eulerdamp")
-    cfg = base
+    kind, lidar_changes = variant.removesuffix("-eulerdamp"), {}
     if kind == "brute-lidar":
-        cfg, kind = dataclasses.replace(base, lidar=dataclasses.replace(base.lidar, cull_k=0)), "env"
-    elif kind == "env-per-obstacle":
-        cfg, kind = dataclasses.replace(base, lidar=dataclasses.replace(base.lidar, cast="per_obstacle")), "env"
-    elif kind == "env-cast55":
-        kind = "env"
-    elif kind in ("lidar-per-obstacle", "lidar-cast55"):
-        if kind == "lidar-per-obstacle":
-            cfg = dataclasses.replace(base, lidar=dataclasses.replace(base.lidar, cast="per_obstacle"))
-        kind = "lidar"
+        kind, lidar_changes = "env", {"cull_k": 0}
+    # `-cast55` is patched in by `lidar_cast`, not by the config.
+    for suffix, changes in (("-per-obstacle", {"cast": "per_obstacle"}), ("-cast55", {})):
+        if kind in (f"env{suffix}", f"lidar{suffix}"):
+            kind, lidar_changes = kind.removesuffix(suffix), changes
     if kind not in ("env", "env-no-reset", "physics", "lidar"):
         raise SystemExit(f"unknown variant {variant!r}")
-    env = NavEnv(cfg)
+    env = NavEnv(dataclasses.replace(base, lidar=dataclasses.replace(base.lidar, **lidar_changes)))
     if variant.endswith("-eulerdamp"):  # MuJoCo's default, the model before session 56
         env._mj_model.opt.disableflags &= ~int(mujoco.mjtDisableBit.mjDSBL_EULERDAMP)
         env._model = mjx.put_model(env._mj_model, impl="jax")

@@ -4,6 +4,7 @@ import mujoco
 import numpy as np
 import pytest
 
+from jaxnav.configlib import ConfigError
 from jaxnav.sim import forest, lidar
 from jaxnav.sim.math import quat_to_mat
 
@@ -88,8 +89,6 @@ def test_top_caps_and_ground_hits(cast):
 
 @pytest.mark.parametrize("cull_k", [0, 129])
 def test_per_obstacle_cast_needs_a_small_cull(cull_k):
-    from jaxnav.configlib import ConfigError
-
     with pytest.raises(ConfigError, match=r"LidarConfig.cull_k=.*\[1, 128\]"):
         lidar.LidarConfig(cast="per_obstacle", cull_k=cull_k)
     lidar.LidarConfig(cast="pairs", cull_k=cull_k)  # the pairs cast takes any cull

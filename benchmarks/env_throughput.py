@@ -10,17 +10,13 @@ Variants: `env` (VecNavEnv.step: physics + LiDAR + reward + auto-reset), `env-no
 (controller + mjx.step substeps only, the floor for this physics). A `-eulerdamp` suffix
 (`env-eulerdamp`, `physics-eulerdamp`) turns MuJoCo's default Euler damping re-solve back on,
 the model before session 56, so that one run can A/B the flag (same trajectories, tested).
-`env-per-obstacle` sets `lidar.cast=per_obstacle`; `env-cast55` casts with session 55's
-`_cylinder_hits` (kept below for the A/B: [beams, obstacles, 2] sums where the current one
-writes x and y apart). `lidar`, `lidar-per-obstacle` and `lidar-cast55` time the scans alone
-(cull + cast + ground, at positions jittered around the drones), so that "steps/s" there are
-scans of every drone per second.
+`lidar` times the scans alone (cull + cast + ground, at positions jittered around the drones),
+so that "steps/s" there are scans of every drone per second.
 """
 
 from __future__ import annotations
 
 import argparse
-import contextlib
 import dataclasses
 
 import jax
@@ -30,7 +26,6 @@ from mujoco import mjx
 
 from benchmarks.common import compile_and_time, device_name, median, print_table, versions, write_json
 from jaxnav.env import EnvConfig, NavEnv
-from jaxnav.sim import lidar
 from jaxnav.vec_env import VecNavEnv
 
 
@@ -79,51 +74,12 @@ def lidar_fn(env: NavEnv, steps: int):
     return run
 
 
-def _cylinder_hits_55(origin, dirs, xy, radius, height, valid, cast="pairs"):
-    """Session 55's cast (commit 9ee9210), verbatim but for the unused `cast`."""
-    p = origin[:2] - xy  # [K, 2]: sensor relative to each axis
-    u = dirs[:, None, :]  # [M, 1, 3]
-    a = u[..., 0] ** 2 + u[..., 1] ** 2  # [M, 1]
-    b = u[..., 0] * p[:, 0] + u[..., 1] * p[:, 1]  # [M, K]
-    c = jnp.sum(p**2, axis=-1) - radius**2  # [K]
-    disc = b**2 - a * c
-    t_side = c / jnp.maximum(-b + jnp.sqrt(jnp.maximum(disc, 0.0)), 1e-12)
-    z_side = origin[2] + t_side * u[..., 2]
-    side = (c > 0) & (b < 0) & (disc >= 0) & (z_side >= 0.0) & (z_side <= height)
-    uz = u[..., 2]
-    t_cap = (height - origin[2]) / jnp.where(uz < 0, uz, -1.0)
-    q = p + t_cap[..., None] * u[..., :2]
-    cap = (uz < 0) & (origin[2] >= height) & (jnp.sum(q**2, axis=-1) <= radius**2)
-    inside = (c <= 0) & (origin[2] <= height) & (origin[2] >= 0.0)
-    t = jnp.where(side, t_side, jnp.inf)
-    t = jnp.where(cap, jnp.minimum(t, t_cap), t)
-    t = jnp.where(inside, 0.0, t)
-    return jnp.min(jnp.where(valid, t, jnp.inf), axis=-1)
-
-
-@contextlib.contextmanager
-def lidar_cast(variant: str):
-    """Session 55's cast in place of the current one while a `-cast55` variant traces."""
-    current = lidar._cylinder_hits
-    if variant.endswith("-cast55"):
-        lidar._cylinder_hits = _cylinder_hits_55
-    try:
-        yield
-    finally:
-        lidar._cylinder_hits = current
-
-
 def make_env(variant: str, base: EnvConfig) -> tuple[NavEnv, str]:
-    """(env, program) for a variant: `env`, `env-no-reset`, `brute-lidar`, `env-per-obstacle`,
-    `env-cast55`, `physics`, `lidar`, `lidar-per-obstacle` or `lidar-cast55`, each optionally
-    with the suffix `-eulerdamp`."""
+    """(env, program) for a variant: `env`, `env-no-reset`, `brute-lidar`, `physics` or `lidar`,
+    each optionally with the suffix `-eulerdamp`."""
     kind, lidar_changes = variant.removesuffix("-eulerdamp"), {}
     if kind == "brute-lidar":
         kind, lidar_changes = "env", {"cull_k": 0}
-    # `-cast55` is patched in by `lidar_cast`, not by the config.
-    for suffix, changes in (("-per-obstacle", {"cast": "per_obstacle"}), ("-cast55", {})):
-        if kind in (f"env{suffix}", f"lidar{suffix}"):
-            kind, lidar_changes = kind.removesuffix(suffix), changes
     if kind not in ("env", "env-no-reset", "physics", "lidar"):
         raise SystemExit(f"unknown variant {variant!r}")
     env = NavEnv(dataclasses.replace(base, lidar=dataclasses.replace(base.lidar, **lidar_changes)))
@@ -152,17 +108,16 @@ def main() -> None:
             for variant in args.variants:
                 env, kind = make_env(variant, base)
                 vec = VecNavEnv(env, n)
-                with lidar_cast(variant):
-                    state = jax.jit(vec.reset)(jax.random.key(0))
-                    if kind == "physics":
-                        fn = physics_fn(env, args.steps)
-                    elif kind == "lidar":
-                        fn = lidar_fn(env, args.steps)
-                    elif kind == "env-no-reset":
-                        fn = rollout_fn(jax.vmap(env.step), args.steps)
-                    else:
-                        fn = rollout_fn(vec.step, args.steps)
-                    compile_s, times = compile_and_time(fn, (state, jax.random.key(1)), args.reps)
+                state = jax.jit(vec.reset)(jax.random.key(0))
+                if kind == "physics":
+                    fn = physics_fn(env, args.steps)
+                elif kind == "lidar":
+                    fn = lidar_fn(env, args.steps)
+                elif kind == "env-no-reset":
+                    fn = rollout_fn(jax.vmap(env.step), args.steps)
+                else:
+                    fn = rollout_fn(vec.step, args.steps)
+                compile_s, times = compile_and_time(fn, (state, jax.random.key(1)), args.reps)
                 sps = n * args.steps / median(times)
                 row = dict(
                     variant=variant,

@@ -4,7 +4,6 @@ import mujoco
 import numpy as np
 import pytest
 
-from jaxnav.configlib import ConfigError
 from jaxnav.sim import forest, lidar
 from jaxnav.sim.math import quat_to_mat
 
@@ -44,18 +43,14 @@ def test_beam_directions():
     np.testing.assert_allclose(np.rad2deg(np.arcsin(dirs[0, :, 2])), [-30, -10, 0, 10], atol=1e-4)
 
 
-CASTS = ("pairs", "per_obstacle")
-
-
-@pytest.mark.parametrize("cast", CASTS)
 @pytest.mark.parametrize("seed", [0, pytest.param(1, marks=pytest.mark.slow), pytest.param(2, marks=pytest.mark.slow)])
-def test_lidar_matches_mj_ray(seed, cast):
+def test_lidar_matches_mj_ray(seed):
     rng = np.random.default_rng(seed)
     f = forest.sample(jax.random.key(seed), forest.ForestConfig(num_obstacles=300))
     m = mujoco.MjModel.from_xml_string(forest.to_mjcf(f))
     d = mujoco.MjData(m)
     mujoco.mj_forward(m, d)
-    cfg = lidar.LidarConfig(cast=cast)
+    cfg = lidar.LidarConfig()
     # Positions near obstacles make the test bite: most beams should hit something.
     pos = free_positions(rng, f, 24)
     quat = random_quats(rng, 24).astype(np.float32)
@@ -66,8 +61,7 @@ def test_lidar_matches_mj_ray(seed, cast):
     np.testing.assert_array_less(np.abs(ours - ref), 1e-3)
 
 
-@pytest.mark.parametrize("cast", CASTS)
-def test_top_caps_and_ground_hits(cast):
+def test_top_caps_and_ground_hits():
     f = forest.Forest(
         xy=jnp.array([[2.0, 0.0]]),
         radius=jnp.array([0.5]),
@@ -76,7 +70,7 @@ def test_top_caps_and_ground_hits(cast):
         start=jnp.zeros(3),
         goal=jnp.zeros(3),
     )
-    cfg = lidar.LidarConfig(elevations_deg=(-45.0, 0.0), num_azimuth=4, range=10.0, cast=cast)
+    cfg = lidar.LidarConfig(elevations_deg=(-45.0, 0.0), num_azimuth=4, range=10.0)
     level = jnp.array([1.0, 0.0, 0.0, 0.0])
     # From (0, 0, 2.5) the -45 deg beam along +x lands on the cap at x = 1.5 (z = 1): t = 1.5 sqrt 2.
     dist = np.asarray(lidar.scan(f, jnp.array([0.0, 0.0, 2.5]), level, cfg))
@@ -85,13 +79,6 @@ def test_top_caps_and_ground_hits(cast):
     assert dist[0, 1] == pytest.approx(10.0)  # level beam passes over the top
     # Level beam at z = 0.5 meets the side at x = 1.5.
     assert float(lidar.scan(f, jnp.array([0.0, 0.0, 0.5]), level, cfg)[0, 1]) == pytest.approx(1.5, abs=1e-5)
-
-
-@pytest.mark.parametrize("cull_k", [0, 129])
-def test_per_obstacle_cast_needs_a_small_cull(cull_k):
-    with pytest.raises(ConfigError, match=r"LidarConfig.cull_k=.*\[1, 128\]"):
-        lidar.LidarConfig(cast="per_obstacle", cull_k=cull_k)
-    lidar.LidarConfig(cast="pairs", cull_k=cull_k)  # the pairs cast takes any cull
 
 
 def test_inactive_obstacles_are_invisible():
@@ -107,14 +94,13 @@ def test_inactive_obstacles_are_invisible():
     assert float(dist[0, 1]) == pytest.approx(4.0)
 
 
-@pytest.mark.parametrize("cast", CASTS)
 @pytest.mark.parametrize("slots", [300, 1000])
-def test_culled_scan_equals_brute_force(slots, cast):
+def test_culled_scan_equals_brute_force(slots):
     rng = np.random.default_rng(7)
     f = forest.sample(jax.random.key(5), forest.ForestConfig(num_obstacles=300, max_obstacles=slots))
     pos = free_positions(rng, f, 64)
     quat = random_quats(rng, 64).astype(np.float32)
-    culled = lidar.LidarConfig(cull_k=32, cast=cast)
+    culled = lidar.LidarConfig(cull_k=32)
     brute = lidar.LidarConfig(cull_k=0)
     run = lambda cfg: np.asarray(jax.jit(jax.vmap(lambda p, q: lidar.scan(f, p, q, cfg)))(pos, quat))
     # 0.1 mm: float32 rounding differs with XLA's optimisation level (3e-5 m seen unoptimised);
@@ -126,23 +112,3 @@ def test_proximity_range():
     cfg = lidar.LidarConfig()
     p = lidar.proximity(jnp.array([0.0, 1.0, 4.0]), cfg)
     np.testing.assert_allclose(p, [1.0, 0.75, 0.0])
-
-
-def test_the_benchmarks_session_55_cast_is_the_same_function():
-    """The env_throughput A/B (`-cast55` variants) must compare like with like."""
-    from benchmarks.env_throughput import _cylinder_hits_55, lidar_cast
-
-    rng = np.random.default_rng(3)
-    f = forest.sample(jax.random.key(3), forest.ForestConfig(num_obstacles=300))
-    pos = free_positions(rng, f, 64)
-    quat = random_quats(rng, 64).astype(np.float32)
-    cfg = lidar.LidarConfig()
-    # A fresh function per trace: jit caches on the function, not on what it calls.
-    run = lambda: np.asarray(jax.jit(jax.vmap(lambda p, q: lidar.scan(f, p, q, cfg)))(pos, quat))
-    now = run()
-    with lidar_cast("env-cast55"):
-        assert lidar._cylinder_hits is _cylinder_hits_55
-        old = run()
-    assert lidar._cylinder_hits is not _cylinder_hits_55
-    assert np.mean(now < cfg.range) > 0.2  # most beams hit something: the comparison bites
-    np.testing.assert_allclose(now, old, atol=1e-4)

@@ -13,7 +13,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxnav.configlib import ConfigError, param, validate
+from jaxnav.configlib import param, validate
 from jaxnav.sim.forest import Forest
 from jaxnav.sim.math import quat_to_mat
 
@@ -29,20 +29,9 @@ class LidarConfig:
     range: float = param(4.0, lo=0.0, lo_open=True, unit="m")
     # Obstacles tested per scan: the nearest `cull_k` by horizontal gap; 0 tests all slots.
     cull_k: int = param(32, lo=0, hi=4096)
-    # How the beams meet the obstacles (same distances to float rounding): "pairs" builds
-    # [beams, obstacles] tensors and takes their minimum; "per_obstacle" keeps a running minimum
-    # over the obstacles one at a time, unrolled (no such tensor; figures in benchmarks/RESULTS.md).
-    cast: str = param("pairs", choices=("pairs", "per_obstacle"))
 
     def __post_init__(self) -> None:
         validate(self)
-        # The running minimum is unrolled over the tested obstacles: all slots (cull_k=0, up to
-        # thousands) would make a program that takes minutes to compile.
-        if self.cast == "per_obstacle" and not 1 <= self.cull_k <= 128:
-            raise ConfigError(
-                f"LidarConfig.cull_k={self.cull_k} with cast='per_obstacle': must be in [1, 128] "
-                "(the cast is unrolled over the tested obstacles); use cast='pairs' to test more"
-            )
 
     @property
     def num_elevation(self) -> int:
@@ -92,17 +81,11 @@ def _hit_distance(origin: jax.Array, u: jax.Array, p: jax.Array, radius, height)
     return jnp.where(inside, 0.0, t)
 
 
-def _cylinder_hits(origin: jax.Array, dirs: jax.Array, xy, radius, height, valid, cast: str = "pairs") -> jax.Array:
+def _cylinder_hits(origin: jax.Array, dirs: jax.Array, xy, radius, height, valid) -> jax.Array:
     """Nearest hit distance per beam against K cylinders; dirs [M, 3] -> [M] (inf for no hit)."""
     p = origin[:2] - xy  # [K, 2]: sensor relative to each axis
-    if cast == "pairs":
-        t = _hit_distance(origin, dirs[:, None, :], p, radius, height)  # [M, K]
-        return jnp.min(jnp.where(valid, t, jnp.inf), axis=-1)
-    best = jnp.full(dirs.shape[:1], jnp.inf)
-    for k in range(xy.shape[0]):  # unrolled: XLA fuses the K steps, no [M, K] tensor
-        t = _hit_distance(origin, dirs, p[k], radius[k], height[k])
-        best = jnp.minimum(best, jnp.where(valid[k], t, jnp.inf))
-    return best
+    t = _hit_distance(origin, dirs[:, None, :], p, radius, height)  # [M, K]
+    return jnp.min(jnp.where(valid, t, jnp.inf), axis=-1)
 
 
 def nearest_slots(forest: Forest, pos: jax.Array, k: int) -> jax.Array:
@@ -125,7 +108,7 @@ def scan_split(forest: Forest, pos: jax.Array, quat: jax.Array, cfg: LidarConfig
         xy, radius, height, active = forest.xy, forest.radius, forest.height, forest.active
     # Obstacles whose horizontal gap exceeds the range cannot be hit; masking them is free.
     reach = jnp.linalg.norm(xy - pos[:2], axis=-1) - radius <= cfg.range
-    t = _cylinder_hits(pos, dirs, xy, radius, height, active & reach, cfg.cast)
+    t = _cylinder_hits(pos, dirs, xy, radius, height, active & reach)
     down = dirs[:, 2] < 0
     t_ground = jnp.where(down, -pos[2] / jnp.where(down, dirs[:, 2], -1.0), jnp.inf)
     t_ground = jnp.where(pos[2] >= 0, t_ground, 0.0)

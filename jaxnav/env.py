@@ -101,6 +101,13 @@ class EnvConfig:
         return self.policy_substeps * self.quadrotor.timestep
 
     @property
+    def candidate_slots(self) -> int:
+        """Length of the per-env candidate list of the LiDAR cull; 0 when it ranks every slot
+        (`lidar.candidates` 0, or not fewer than the slots)."""
+        c = self.lidar.candidates
+        return c if 0 < c < self.max_obstacles else 0
+
+    @property
     def max_episode_steps(self) -> int:
         return int(round(self.max_episode_seconds / self.dt))
 
@@ -177,9 +184,11 @@ class NavEnv(Env):
             act=hover,
             ctrl=hover,
         )
-        distances, obstacles = self._scan(world, data)
-        info = {
-            "forest": world,
+        info = {"forest": world}
+        if cfg.candidate_slots:
+            info |= self._candidate_list(world, data.qpos[:3])
+        distances, obstacles = self._scan(world, data, info.get("candidates"))
+        info |= {
             "yaw_cmd": yaw,
             "prev_vel": jnp.zeros(3),
             "steps": jnp.zeros((), jnp.int32),
@@ -194,6 +203,11 @@ class NavEnv(Env):
 
     def step(self, state: State, action: jax.Array) -> State:
         """Command, simulate `policy_substeps` physics steps, sense, score."""
+        return self._step(state, action, remake_candidates=True)
+
+    def _step(self, state: State, action: jax.Array, remake_candidates: bool) -> State:
+        """`step`; with `remake_candidates` False the caller keeps the cull's candidate list
+        fresh (VecNavEnv does it batch-wide, so that the per-slot ranking is not paid every step)."""
         cfg = self.config
         info = state.info
         world = info["forest"]
@@ -207,7 +221,11 @@ class NavEnv(Env):
             qvel=jnp.where(finite, data.qvel, old.qvel),
             act=jnp.where(finite, data.act, old.act),
         )
-        distances, obstacles = self._scan(world, data)
+        if cfg.candidate_slots and remake_candidates:
+            stale = jnp.linalg.norm(data.qpos[:2] - info["anchor"]) > cfg.lidar.skin
+            fresh = self._candidate_list(world, data.qpos[:3])
+            info = {**info, **jax.tree.map(lambda new, old: jnp.where(stale, new, old), fresh, self._list_of(info))}
+        distances, obstacles = self._scan(world, data, info.get("candidates"))
         pos, quat, vel = data.qpos[:3], data.qpos[3:7], data.qvel[:3]
 
         # Events, most severe first: a collision wins over an abnormal state over success.
@@ -274,10 +292,20 @@ class NavEnv(Env):
 
         return jax.lax.scan(substep, data, None, length=self.config.policy_substeps)[0]
 
-    def _scan(self, world: forest.Forest, data: mjx.Data) -> tuple[jax.Array, jax.Array]:
+    def _scan(
+        self, world: forest.Forest, data: mjx.Data, candidates: jax.Array | None = None
+    ) -> tuple[jax.Array, jax.Array]:
         """(sensor reading incl. the ground, obstacle-only distances) [36, 4] each."""
-        obstacles, ground = lidar.scan_split(world, data.qpos[:3], data.qpos[3:7], self.config.lidar)
+        obstacles, ground = lidar.scan_split(world, data.qpos[:3], data.qpos[3:7], self.config.lidar, candidates)
         return jnp.minimum(obstacles, ground), obstacles
+
+    def _candidate_list(self, world: forest.Forest, pos: jax.Array) -> dict[str, jax.Array]:
+        """The cull's candidates: the `candidate_slots` nearest slots to `pos`, and where they were ranked."""
+        return {"candidates": lidar.nearest_slots(world, pos, self.config.candidate_slots), "anchor": pos[:2]}
+
+    @staticmethod
+    def _list_of(info: dict) -> dict[str, jax.Array]:
+        return {"candidates": info["candidates"], "anchor": info["anchor"]}
 
     def _observe(self, world: forest.Forest, data: mjx.Data, distances: jax.Array) -> jax.Array:
         pos, quat = data.qpos[:3], data.qpos[3:7]

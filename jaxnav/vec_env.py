@@ -41,12 +41,28 @@ class VecNavEnv(Wrapper):
 
     def step(self, state: State, action: jax.Array) -> State:
         """Step all envs; those that finished restart in a fresh world (same density)."""
-        state = jax.vmap(self.env.step)(state, action)
+        if self.env.config.candidate_slots:
+            state = self._remake_candidates_if_due(state)
+        state = jax.vmap(lambda s, a: self.env._step(s, a, remake_candidates=False))(state, action)
         state.info["final_obs"] = state.obs
         done = state.done.astype(bool)
         if self.reset_slots >= self.num_envs:
             return self._reset_all(state, done)
         return jax.lax.cond(jnp.sum(done) > self.reset_slots, self._reset_all, self._reset_some, state, done)
+
+    def _remake_candidates_if_due(self, state: State) -> State:
+        """Remake every env's cull candidates, in one batch, when any drone may end this step
+        more than `lidar.skin` from where its list was made. A step flies |v| dt plus under 2 mm
+        (tilt-limited acceleration), so 2 |v| dt + 5 cm bounds it."""
+        d = state.pipeline_state
+        reach = jnp.linalg.norm(d.qpos[:, :2] - state.info["anchor"], axis=-1)
+        reach += 2.0 * jnp.linalg.norm(d.qvel[:, :2], axis=-1) * self.env.dt + 0.05
+        due = jnp.any(reach > self.env.config.lidar.skin)
+
+        def remake(info):
+            return {**info, **jax.vmap(self.env._candidate_list)(info["forest"], d.qpos[:, :3])}
+
+        return state.replace(info=jax.lax.cond(due, remake, lambda info: info, state.info))
 
     def _fresh(self, state: State, idx: jax.Array) -> tuple[tuple, jax.Array]:
         """Fresh episodes for envs `idx`: (pipeline_state, obs, info parts), next rng."""

@@ -256,3 +256,52 @@ def test_replacing_counts_refills_the_forest_config():
     assert (cfg.forest.num_obstacles, cfg.forest.max_obstacles) == (30, 32)
     with pytest.raises(ConfigError, match="forest.num_obstacles"):
         EnvConfig(num_obstacles=20, max_obstacles=32, forest=ForestConfig(num_obstacles=10, max_obstacles=32))
+
+
+def _same_state(a, b):
+    for x, y in ((a.obs, b.obs), (a.reward, b.reward), (a.done, b.done), (a.info["cost"], b.info["cost"])):
+        np.testing.assert_allclose(np.asarray(x), np.asarray(y), atol=1e-6)
+
+
+def test_candidate_lists_give_the_same_steps():
+    """The cull ranking a per-env candidate list (remade batch-wide when due, or per env by
+    NavEnv.step) gives the same observations, rewards and costs as ranking every slot."""
+    base = EnvConfig(num_obstacles=300, max_obstacles=400, max_episode_seconds=0.7)
+    cand = EnvConfig(
+        num_obstacles=300, max_obstacles=400, max_episode_seconds=0.7, lidar=lidar.LidarConfig(candidates=48, skin=0.4)
+    )
+    assert cand.candidate_slots == 48 and base.candidate_slots == 0
+    n = 32
+    vec_base, vec_cand = VecNavEnv(NavEnv(base), n), VecNavEnv(NavEnv(cand), n)
+    single = NavEnv(cand)
+    s_base, s_cand = jax.jit(vec_base.reset)(jax.random.key(1)), jax.jit(vec_cand.reset)(jax.random.key(1))
+    s_single = s_cand
+    step_base, step_cand = jax.jit(vec_base.step), jax.jit(vec_cand.step)
+    step_single = jax.jit(jax.vmap(single.step))
+    rng = np.random.default_rng(0)
+    remade, dones = 0, 0.0
+    for t in range(45):
+        # Full speed ahead with random sideways commands: the drones cross several skins.
+        a = jnp.asarray(np.c_[np.ones(n), rng.uniform(-1, 1, (n, 2))], jnp.float32)
+        anchor = np.asarray(s_cand.info["anchor"])
+        s_base, s_cand = step_base(s_base, a), step_cand(s_cand, a)
+        _same_state(s_base, s_cand)
+        kept = np.asarray(s_cand.done) == 0
+        remade += bool(np.any(np.asarray(s_cand.info["anchor"])[kept] != anchor[kept]))
+        dones += float(s_cand.done.sum())
+        if t < 30:  # NavEnv.step alone (no auto-reset): remade per env, before the first episode ends
+            s_single = step_single(s_single, a)
+            live = np.asarray(s_single.info["steps"]) == t + 1
+            np.testing.assert_allclose(np.asarray(s_single.obs)[live], np.asarray(s_base.obs)[live], atol=1e-6)
+    assert 3 <= remade <= 30, remade  # remade when due, not every step
+    assert dones > 0  # auto-resets ran too, and bring their own lists
+
+
+def test_candidate_list_config_is_checked():
+    with pytest.raises(ConfigError, match=r"LidarConfig.candidates=16 needs cull_k in \[1, candidates\]"):
+        lidar.LidarConfig(candidates=16, cull_k=32)
+    with pytest.raises(ConfigError, match="cull_k=0"):
+        lidar.LidarConfig(candidates=64, cull_k=0)
+    with pytest.raises(ConfigError, match="skin"):
+        lidar.LidarConfig(candidates=64, skin=0.0)
+    assert EnvConfig(max_obstacles=40, num_obstacles=40, lidar=lidar.LidarConfig(candidates=64)).candidate_slots == 0

@@ -13,7 +13,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxnav.configlib import param, validate
+from jaxnav.configlib import ConfigError, param, validate
 from jaxnav.sim.forest import Forest
 from jaxnav.sim.math import quat_to_mat
 
@@ -29,9 +29,20 @@ class LidarConfig:
     range: float = param(4.0, lo=0.0, lo_open=True, unit="m")
     # Obstacles tested per scan: the nearest `cull_k` by horizontal gap; 0 tests all slots.
     cull_k: int = param(32, lo=0, hi=4096)
+    # 0: the cull ranks every slot each step. > 0: it ranks a per-env list of this many nearest
+    # slots instead, made at reset and remade (batch-wide, by VecNavEnv) once a drone may have
+    # flown `skin` from where its list was made, so the per-step cost no longer grows with the
+    # slots. Exact while the list holds every obstacle within range + skin (tested).
+    candidates: int = param(0, lo=0, hi=4096)
+    skin: float = param(1.0, lo=0.0, lo_open=True, hi=10.0, unit="m")
 
     def __post_init__(self) -> None:
         validate(self)
+        if self.candidates and not 0 < self.cull_k <= self.candidates:
+            raise ConfigError(
+                f"LidarConfig.candidates={self.candidates} needs cull_k in [1, candidates], got "
+                f"cull_k={self.cull_k} (the cull picks its {self.cull_k or 'all'} obstacles from the list)"
+            )
 
     @property
     def num_elevation(self) -> int:
@@ -95,17 +106,26 @@ def nearest_slots(forest: Forest, pos: jax.Array, k: int) -> jax.Array:
     return jax.lax.top_k(-gap, k)[1]
 
 
-def scan_split(forest: Forest, pos: jax.Array, quat: jax.Array, cfg: LidarConfig) -> tuple[jax.Array, jax.Array]:
+def take_slots(forest: Forest, idx: jax.Array) -> Forest:
+    """The forest restricted to slots `idx` (start and goal kept)."""
+    f = forest
+    return f.replace(xy=f.xy[idx], radius=f.radius[idx], height=f.height[idx], active=f.active[idx])
+
+
+def scan_split(
+    forest: Forest, pos: jax.Array, quat: jax.Array, cfg: LidarConfig, candidates: jax.Array | None = None
+) -> tuple[jax.Array, jax.Array]:
     """(obstacle distances, ground distances) (m), each [num_azimuth, num_elevation], clipped
     to cfg.range. The sensor reading is their minimum (`scan`); rewards and costs use the
-    obstacle part, so flying at the nominal altitude is not penalised for seeing the floor."""
+    obstacle part, so flying at the nominal altitude is not penalised for seeing the floor.
+
+    candidates: slot indices [C] the cull ranks in place of every slot (`LidarConfig.candidates`)."""
     dirs = world_directions(quat, cfg).reshape(-1, 3)  # [M, 3]
-    n_slots = forest.xy.shape[0]
-    if 0 < cfg.cull_k < n_slots:
-        idx = nearest_slots(forest, pos, cfg.cull_k)
-        xy, radius, height, active = forest.xy[idx], forest.radius[idx], forest.height[idx], forest.active[idx]
-    else:
-        xy, radius, height, active = forest.xy, forest.radius, forest.height, forest.active
+    if candidates is not None:
+        forest = take_slots(forest, candidates)
+    if 0 < cfg.cull_k < forest.xy.shape[0]:
+        forest = take_slots(forest, nearest_slots(forest, pos, cfg.cull_k))
+    xy, radius, height, active = forest.xy, forest.radius, forest.height, forest.active
     # Obstacles whose horizontal gap exceeds the range cannot be hit; masking them is free.
     reach = jnp.linalg.norm(xy - pos[:2], axis=-1) - radius <= cfg.range
     t = _cylinder_hits(pos, dirs, xy, radius, height, active & reach)

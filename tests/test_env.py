@@ -266,9 +266,9 @@ def _same_state(a, b):
 def test_candidate_lists_give_the_same_steps():
     """The cull ranking a per-env candidate list (remade batch-wide when due, or per env by
     NavEnv.step) gives the same observations, rewards and costs as ranking every slot."""
-    base = EnvConfig(num_obstacles=300, max_obstacles=400, max_episode_seconds=0.7)
+    base = EnvConfig(num_obstacles=300, max_obstacles=400, max_episode_seconds=2.0)
     cand = EnvConfig(
-        num_obstacles=300, max_obstacles=400, max_episode_seconds=0.7, lidar=lidar.LidarConfig(candidates=48, skin=0.4)
+        num_obstacles=300, max_obstacles=400, max_episode_seconds=2.0, lidar=lidar.LidarConfig(candidates=48, skin=0.4)
     )
     assert cand.candidate_slots == 48 and base.candidate_slots == 0
     n = 32
@@ -279,8 +279,8 @@ def test_candidate_lists_give_the_same_steps():
     step_base, step_cand = jax.jit(vec_base.step), jax.jit(vec_cand.step)
     step_single = jax.jit(jax.vmap(single.step))
     rng = np.random.default_rng(0)
-    remade, dones = 0, 0.0
-    for t in range(45):
+    remade, dones, live = 0, 0.0, np.ones(n, bool)
+    for t in range(120):
         # Full speed ahead with random sideways commands: the drones cross several skins.
         a = jnp.asarray(np.c_[np.ones(n), rng.uniform(-1, 1, (n, 2))], jnp.float32)
         anchor = np.asarray(s_cand.info["anchor"])
@@ -289,12 +289,12 @@ def test_candidate_lists_give_the_same_steps():
         kept = np.asarray(s_cand.done) == 0
         remade += bool(np.any(np.asarray(s_cand.info["anchor"])[kept] != anchor[kept]))
         dones += float(s_cand.done.sum())
-        if t < 30:  # NavEnv.step alone (no auto-reset): remade per env, before the first episode ends
+        if t < 95:  # NavEnv.step alone (no auto-reset): remade per env
             s_single = step_single(s_single, a)
-            live = np.asarray(s_single.info["steps"]) == t + 1
+            live &= np.asarray(s_base.done) == 0  # still in its first episode in both
             np.testing.assert_allclose(np.asarray(s_single.obs)[live], np.asarray(s_base.obs)[live], atol=1e-6)
-    assert 3 <= remade <= 30, remade  # remade when due, not every step
-    assert dones > 0  # auto-resets ran too, and bring their own lists
+    assert 5 <= remade <= 80, remade  # remade when due, not every step
+    assert dones > 0 and live.sum() >= 4  # auto-resets ran too, and some drones flew on alone
 
 
 def test_candidate_list_config_is_checked():

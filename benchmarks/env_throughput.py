@@ -10,6 +10,7 @@ Variants: `env` (VecNavEnv.step: physics + LiDAR + reward + auto-reset), `env-no
 (controller + mjx.step substeps only, the floor for this physics). A `-eulerdamp` suffix
 (`env-eulerdamp`, `physics-eulerdamp`) turns MuJoCo's default Euler damping re-solve back on,
 the model before session 56, so that one run can A/B the flag (same trajectories, tested).
+`env-candidates` culls from per-env candidate lists (`lidar.candidates=64`, `lidar.skin=1`).
 `lidar` times the scans alone (cull + cast + ground, at positions jittered around the drones),
 so that "steps/s" there are scans of every drone per second.
 """
@@ -75,11 +76,13 @@ def lidar_fn(env: NavEnv, steps: int):
 
 
 def make_env(variant: str, base: EnvConfig) -> tuple[NavEnv, str]:
-    """(env, program) for a variant: `env`, `env-no-reset`, `brute-lidar`, `physics` or `lidar`,
-    each optionally with the suffix `-eulerdamp`."""
+    """(env, program) for a variant: `env`, `env-no-reset`, `brute-lidar`, `env-candidates`,
+    `physics` or `lidar`, each optionally with the suffix `-eulerdamp`."""
     kind, lidar_changes = variant.removesuffix("-eulerdamp"), {}
     if kind == "brute-lidar":
         kind, lidar_changes = "env", {"cull_k": 0}
+    elif kind == "env-candidates":
+        kind, lidar_changes = "env", {"candidates": 64, "skin": 1.0}
     if kind not in ("env", "env-no-reset", "physics", "lidar"):
         raise SystemExit(f"unknown variant {variant!r}")
     env = NavEnv(dataclasses.replace(base, lidar=dataclasses.replace(base.lidar, **lidar_changes)))

@@ -232,7 +232,9 @@ class NavEnv(Env):
         half = cfg.forest.arena_half_size - cfg.quadrotor.collision_radius
         low = pos[2] < cfg.ground_altitude
         out = jnp.max(jnp.abs(pos[:2])) > half
-        collision = (forest.clearance_to_obstacles(world, pos) < cfg.quadrotor.collision_radius) | low | out
+        # The candidates hold every obstacle within range, so the nearest one too.
+        near = lidar.take_slots(world, info["candidates"]) if cfg.candidate_slots else world
+        collision = (forest.clearance_to_obstacles(near, pos) < cfg.quadrotor.collision_radius) | low | out
         upright = quat_to_mat(quat)[2, 2]
         high = pos[2] > cfg.max_altitude
         abnormal = ~collision & (high | (upright < jnp.cos(jnp.deg2rad(cfg.max_tilt_deg))) | ~finite)

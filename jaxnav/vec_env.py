@@ -59,10 +59,13 @@ class VecNavEnv(Wrapper):
         reach += 2.0 * jnp.linalg.norm(d.qvel[:, :2], axis=-1) * self.env.dt + 0.05
         due = jnp.any(reach > self.env.config.lidar.skin)
 
-        def remake(info):
-            return {**info, **jax.vmap(self.env._candidate_list)(info["forest"], d.qpos[:, :3])}
-
-        return state.replace(info=jax.lax.cond(due, remake, lambda info: info, state.info))
+        # Only the lists pass through the cond: returning all of `info` could copy the forests.
+        lists = jax.lax.cond(
+            due,
+            lambda: jax.vmap(self.env._candidate_list)(state.info["forest"], d.qpos[:, :3]),
+            lambda: self.env._list_of(state.info),
+        )
+        return state.replace(info={**state.info, **lists})
 
     def _fresh(self, state: State, idx: jax.Array) -> tuple[tuple, jax.Array]:
         """Fresh episodes for envs `idx`: (pipeline_state, obs, info parts), next rng."""

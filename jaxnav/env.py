@@ -187,7 +187,7 @@ class NavEnv(Env):
         info = {"forest": world}
         if cfg.candidate_slots:
             info |= self._candidate_list(world, data.qpos[:3])
-        distances, obstacles = self._scan(world, data, info.get("candidates"))
+        distances, obstacles = self._scan(self._near(info), data)
         info |= {
             "yaw_cmd": yaw,
             "prev_vel": jnp.zeros(3),
@@ -225,7 +225,8 @@ class NavEnv(Env):
             stale = jnp.linalg.norm(data.qpos[:2] - info["anchor"]) > cfg.lidar.skin
             fresh = self._candidate_list(world, data.qpos[:3])
             info = {**info, **jax.tree.map(lambda new, old: jnp.where(stale, new, old), fresh, self._list_of(info))}
-        distances, obstacles = self._scan(world, data, info.get("candidates"))
+        near = self._near(info)  # the slots the LiDAR cull and the collision check rank
+        distances, obstacles = self._scan(near, data)
         pos, quat, vel = data.qpos[:3], data.qpos[3:7], data.qvel[:3]
 
         # Events, most severe first: a collision wins over an abnormal state over success.
@@ -233,7 +234,6 @@ class NavEnv(Env):
         low = pos[2] < cfg.ground_altitude
         out = jnp.max(jnp.abs(pos[:2])) > half
         # The candidates hold every obstacle within range, so the nearest one too.
-        near = lidar.take_slots(world, info["candidates"]) if cfg.candidate_slots else world
         collision = (forest.clearance_to_obstacles(near, pos) < cfg.quadrotor.collision_radius) | low | out
         upright = quat_to_mat(quat)[2, 2]
         high = pos[2] > cfg.max_altitude
@@ -294,12 +294,16 @@ class NavEnv(Env):
 
         return jax.lax.scan(substep, data, None, length=self.config.policy_substeps)[0]
 
-    def _scan(
-        self, world: forest.Forest, data: mjx.Data, candidates: jax.Array | None = None
-    ) -> tuple[jax.Array, jax.Array]:
+    def _scan(self, world: forest.Forest, data: mjx.Data) -> tuple[jax.Array, jax.Array]:
         """(sensor reading incl. the ground, obstacle-only distances) [36, 4] each."""
-        obstacles, ground = lidar.scan_split(world, data.qpos[:3], data.qpos[3:7], self.config.lidar, candidates)
+        obstacles, ground = lidar.scan_split(world, data.qpos[:3], data.qpos[3:7], self.config.lidar)
         return jnp.minimum(obstacles, ground), obstacles
+
+    def _near(self, info: dict) -> forest.Forest:
+        """The episode's forest, restricted to the cull's candidates when they are on."""
+        if self.config.candidate_slots:
+            return lidar.take_slots(info["forest"], info["candidates"])
+        return info["forest"]
 
     def _candidate_list(self, world: forest.Forest, pos: jax.Array) -> dict[str, jax.Array]:
         """The cull's candidates: the `candidate_slots` nearest slots to `pos`, and where they were ranked."""

@@ -67,12 +67,11 @@ def world_directions(quat: jax.Array, cfg: LidarConfig) -> jax.Array:
     return beam_directions(cfg) @ quat_to_mat(quat).T
 
 
-def _hit_distance(origin: jax.Array, u: jax.Array, p: jax.Array, radius, height) -> jax.Array:
-    """Distance along unit beams `u` [..., 3] to a cylinder's side or top cap, inf for a miss.
-
-    p: sensor relative to the cylinder's axis [..., 2]; u, p, radius and height broadcast."""
-    ux, uy, uz = u[..., 0], u[..., 1], u[..., 2]
-    px, py = p[..., 0], p[..., 1]
+def _cylinder_hits(origin: jax.Array, dirs: jax.Array, xy, radius, height, valid) -> jax.Array:
+    """Nearest hit distance per beam against K cylinders' sides and top caps; dirs [M, 3] -> [M]
+    (inf for no hit). The [M, K] math is written on x and y apart (no [M, K, 2] tensors)."""
+    ux, uy, uz = dirs[:, 0:1], dirs[:, 1:2], dirs[:, 2:3]  # [M, 1]
+    px, py = origin[0] - xy[:, 0], origin[1] - xy[:, 1]  # [K]: sensor relative to each axis
     a = ux**2 + uy**2
     b = ux * px + uy * py
     c = px**2 + py**2 - radius**2
@@ -89,13 +88,7 @@ def _hit_distance(origin: jax.Array, u: jax.Array, p: jax.Array, radius, height)
     inside = (c <= 0) & (origin[2] <= height) & (origin[2] >= 0.0)
     t = jnp.where(side, t_side, jnp.inf)
     t = jnp.where(cap, jnp.minimum(t, t_cap), t)
-    return jnp.where(inside, 0.0, t)
-
-
-def _cylinder_hits(origin: jax.Array, dirs: jax.Array, xy, radius, height, valid) -> jax.Array:
-    """Nearest hit distance per beam against K cylinders; dirs [M, 3] -> [M] (inf for no hit)."""
-    p = origin[:2] - xy  # [K, 2]: sensor relative to each axis
-    t = _hit_distance(origin, dirs[:, None, :], p, radius, height)  # [M, K]
+    t = jnp.where(inside, 0.0, t)  # [M, K]
     return jnp.min(jnp.where(valid, t, jnp.inf), axis=-1)
 
 
@@ -108,21 +101,16 @@ def nearest_slots(forest: Forest, pos: jax.Array, k: int) -> jax.Array:
 
 def take_slots(forest: Forest, idx: jax.Array) -> Forest:
     """The forest restricted to slots `idx` (start and goal kept)."""
-    f = forest
-    return f.replace(xy=f.xy[idx], radius=f.radius[idx], height=f.height[idx], active=f.active[idx])
+    return forest.replace(
+        xy=forest.xy[idx], radius=forest.radius[idx], height=forest.height[idx], active=forest.active[idx]
+    )
 
 
-def scan_split(
-    forest: Forest, pos: jax.Array, quat: jax.Array, cfg: LidarConfig, candidates: jax.Array | None = None
-) -> tuple[jax.Array, jax.Array]:
+def scan_split(forest: Forest, pos: jax.Array, quat: jax.Array, cfg: LidarConfig) -> tuple[jax.Array, jax.Array]:
     """(obstacle distances, ground distances) (m), each [num_azimuth, num_elevation], clipped
     to cfg.range. The sensor reading is their minimum (`scan`); rewards and costs use the
-    obstacle part, so flying at the nominal altitude is not penalised for seeing the floor.
-
-    candidates: slot indices [C] the cull ranks in place of every slot (`LidarConfig.candidates`)."""
+    obstacle part, so flying at the nominal altitude is not penalised for seeing the floor."""
     dirs = world_directions(quat, cfg).reshape(-1, 3)  # [M, 3]
-    if candidates is not None:
-        forest = take_slots(forest, candidates)
     if 0 < cfg.cull_k < forest.xy.shape[0]:
         forest = take_slots(forest, nearest_slots(forest, pos, cfg.cull_k))
     xy, radius, height, active = forest.xy, forest.radius, forest.height, forest.active

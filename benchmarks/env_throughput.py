@@ -10,7 +10,9 @@ Variants: `env` (VecNavEnv.step: physics + LiDAR + reward + auto-reset), `env-no
 (controller + mjx.step substeps only, the floor for this physics). A `-eulerdamp` suffix
 (`env-eulerdamp`, `physics-eulerdamp`) turns MuJoCo's default Euler damping re-solve back on,
 the model before session 56, so that one run can A/B the flag (same trajectories, tested).
-`env-candidates` culls from per-env candidate lists (`lidar.candidates=64`, `lidar.skin=1`).
+`env` culls from per-env candidate lists where the slots outnumber them (`lidar.candidates`,
+64 by default); `env-all-slots` ranks every slot each step instead (`lidar.candidates=0`), and
+so does `env-no-reset`, whose lone NavEnv.step would remake a list per env every step.
 `lidar` times the scans alone (cull + cast + ground, at positions jittered around the drones),
 so that "steps/s" there are scans of every drone per second.
 """
@@ -76,13 +78,13 @@ def lidar_fn(env: NavEnv, steps: int):
 
 
 def make_env(variant: str, base: EnvConfig) -> tuple[NavEnv, str]:
-    """(env, program) for a variant: `env`, `env-no-reset`, `brute-lidar`, `env-candidates`,
+    """(env, program) for a variant: `env`, `env-all-slots`, `env-no-reset`, `brute-lidar`,
     `physics` or `lidar`, each optionally with the suffix `-eulerdamp`."""
     kind, lidar_changes = variant.removesuffix("-eulerdamp"), {}
     if kind == "brute-lidar":
         kind, lidar_changes = "env", {"cull_k": 0}
-    elif kind == "env-candidates":
-        kind, lidar_changes = "env", {"candidates": 64, "skin": 1.0}
+    elif kind in ("env-all-slots", "env-no-reset"):
+        kind, lidar_changes = kind.removesuffix("-all-slots"), {"candidates": 0}
     if kind not in ("env", "env-no-reset", "physics", "lidar"):
         raise SystemExit(f"unknown variant {variant!r}")
     env = NavEnv(dataclasses.replace(base, lidar=dataclasses.replace(base.lidar, **lidar_changes)))

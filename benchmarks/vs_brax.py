@@ -107,7 +107,10 @@ def main() -> None:
     p.add_argument("overrides", nargs="*")
     args = p.parse_args()
     print(f"device {device_name()}  versions {versions()}")
-    cfg = config_lib.load(args.config, args.overrides)
+    # Both trainers step the same env: brax vmaps NavEnv.step, which would remake the LiDAR's
+    # candidate lists per env every step (VecNavEnv remakes them batch-wide, when due), so the
+    # lists are off for both unless an override turns them back on.
+    cfg = config_lib.load(args.config, ["env.lidar.candidates=0", *args.overrides])
     cfg = dataclasses.replace(cfg, ppo=dataclasses.replace(cfg.ppo, safe=False))
     ours = dict(trainer="jaxnav", **measure(cfg, args.iterations, args.reps))
     print_table([ours], ["trainer", "params", "compile_s", "steps_per_s"])

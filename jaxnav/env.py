@@ -103,9 +103,9 @@ class EnvConfig:
     @property
     def candidate_slots(self) -> int:
         """Length of the per-env candidate list of the LiDAR cull; 0 when it ranks every slot
-        (`lidar.candidates` 0, or not fewer than the slots)."""
+        (`lidar.candidates` 0 or not fewer than the slots, or no cull: `lidar.cull_k` 0)."""
         c = self.lidar.candidates
-        return c if 0 < c < self.max_obstacles else 0
+        return c if 0 < c < self.max_obstacles and self.lidar.cull_k else 0
 
     @property
     def max_episode_steps(self) -> int:
@@ -222,7 +222,7 @@ class NavEnv(Env):
             act=jnp.where(finite, data.act, old.act),
         )
         if cfg.candidate_slots and remake_candidates:
-            stale = jnp.linalg.norm(data.qpos[:2] - info["anchor"]) > cfg.lidar.skin
+            stale = jnp.linalg.norm(data.qpos[:2] - info["anchor"]) >= info["margin"]
             fresh = self._candidate_list(world, data.qpos[:3])
             info = {**info, **jax.tree.map(lambda new, old: jnp.where(stale, new, old), fresh, self._list_of(info))}
         near = self._near(info)  # the slots the LiDAR cull and the collision check rank
@@ -233,7 +233,8 @@ class NavEnv(Env):
         half = cfg.forest.arena_half_size - cfg.quadrotor.collision_radius
         low = pos[2] < cfg.ground_altitude
         out = jnp.max(jnp.abs(pos[:2])) > half
-        # The candidates hold every obstacle within range, so the nearest one too.
+        # Within its margin the list holds every obstacle in range or among the cull_k nearest,
+        # so the nearest one too.
         collision = (forest.clearance_to_obstacles(near, pos) < cfg.quadrotor.collision_radius) | low | out
         upright = quat_to_mat(quat)[2, 2]
         high = pos[2] > cfg.max_altitude
@@ -306,12 +307,14 @@ class NavEnv(Env):
         return info["forest"]
 
     def _candidate_list(self, world: forest.Forest, pos: jax.Array) -> dict[str, jax.Array]:
-        """The cull's candidates: the `candidate_slots` nearest slots to `pos`, and where they were ranked."""
-        return {"candidates": lidar.nearest_slots(world, pos, self.config.candidate_slots), "anchor": pos[:2]}
+        """The cull's candidates: the `candidate_slots` nearest slots to `pos`, where they were
+        ranked, and how far the drone may fly from there before they must be remade."""
+        idx, margin = lidar.candidate_list(world, pos, self.config.candidate_slots, self.config.lidar)
+        return {"candidates": idx, "anchor": pos[:2], "margin": margin}
 
     @staticmethod
     def _list_of(info: dict) -> dict[str, jax.Array]:
-        return {"candidates": info["candidates"], "anchor": info["anchor"]}
+        return {k: info[k] for k in ("candidates", "anchor", "margin")}
 
     def _observe(self, world: forest.Forest, data: mjx.Data, distances: jax.Array) -> jax.Array:
         pos, quat = data.qpos[:3], data.qpos[3:7]

@@ -52,12 +52,12 @@ class VecNavEnv(Wrapper):
 
     def _remake_candidates_if_due(self, state: State) -> State:
         """Remake every env's cull candidates, in one batch, when any drone may end this step
-        more than `lidar.skin` from where its list was made. A step flies |v| dt plus under 2 mm
+        its list's margin from where the list was made. A step flies |v| dt plus under 2 mm
         (tilt-limited acceleration), so 2 |v| dt + 5 cm bounds it."""
         d = state.pipeline_state
         reach = jnp.linalg.norm(d.qpos[:, :2] - state.info["anchor"], axis=-1)
         reach += 2.0 * jnp.linalg.norm(d.qvel[:, :2], axis=-1) * self.env.dt + 0.05
-        due = jnp.any(reach > self.env.config.lidar.skin)
+        due = jnp.any(reach >= state.info["margin"])
 
         # Only the lists pass through the cond: returning all of `info` could copy the forests.
         lists = jax.lax.cond(

@@ -6,7 +6,8 @@ from helpers import place, world
 
 from jaxnav.configlib import ConfigError, from_dict
 from jaxnav.env import METRIC_KEYS, EnvConfig, NavEnv, split_obs
-from jaxnav.sim import lidar
+from jaxnav.sim import forest, lidar
+from jaxnav.sim.forest import ForestConfig
 from jaxnav.vec_env import VecNavEnv
 
 HOLD_2MS = jnp.array([0.5, 0.0, 0.0])  # 0.5 * v_max = 2 m/s along the heading (+x)
@@ -266,11 +267,11 @@ def _same_state(a, b):
 def test_candidate_lists_give_the_same_steps():
     """The cull ranking a per-env candidate list (remade batch-wide when due, or per env by
     NavEnv.step) gives the same observations, rewards and costs as ranking every slot."""
-    base = EnvConfig(num_obstacles=300, max_obstacles=400, max_episode_seconds=2.0)
-    cand = EnvConfig(
-        num_obstacles=300, max_obstacles=400, max_episode_seconds=2.0, lidar=lidar.LidarConfig(candidates=48, skin=0.4)
-    )
-    assert cand.candidate_slots == 48 and base.candidate_slots == 0
+    # A short list and cull, so that the margins (about 1 m here) are crossed many times.
+    kw = dict(num_obstacles=300, max_obstacles=400, max_episode_seconds=2.0)
+    base = EnvConfig(**kw, lidar=lidar.LidarConfig(candidates=0, cull_k=8))
+    cand = EnvConfig(**kw, lidar=lidar.LidarConfig(candidates=24, cull_k=8))
+    assert cand.candidate_slots == 24 and base.candidate_slots == 0
     n = 32
     vec_base, vec_cand = VecNavEnv(NavEnv(base), n), VecNavEnv(NavEnv(cand), n)
     single = NavEnv(cand)
@@ -281,7 +282,7 @@ def test_candidate_lists_give_the_same_steps():
     rng = np.random.default_rng(0)
     remade, dones, live = 0, 0.0, np.ones(n, bool)
     for t in range(120):
-        # Full speed ahead with random sideways commands: the drones cross several skins.
+        # Full speed ahead with random sideways commands: the drones cross several margins.
         a = jnp.asarray(np.c_[np.ones(n), rng.uniform(-1, 1, (n, 2))], jnp.float32)
         anchor = np.asarray(s_cand.info["anchor"])
         s_base, s_cand = step_base(s_base, a), step_cand(s_cand, a)
@@ -298,10 +299,48 @@ def test_candidate_lists_give_the_same_steps():
 
 
 def test_candidate_list_config_is_checked():
-    with pytest.raises(ConfigError, match=r"LidarConfig.candidates=16 needs cull_k in \[1, candidates\]"):
+    with pytest.raises(ConfigError, match=r"LidarConfig.cull_k=32 must be in \[0, candidates=16\]"):
         lidar.LidarConfig(candidates=16, cull_k=32)
-    with pytest.raises(ConfigError, match="cull_k=0"):
-        lidar.LidarConfig(candidates=64, cull_k=0)
-    with pytest.raises(ConfigError, match="skin"):
-        lidar.LidarConfig(candidates=64, skin=0.0)
-    assert EnvConfig(max_obstacles=40, num_obstacles=40, lidar=lidar.LidarConfig(candidates=64)).candidate_slots == 0
+    with pytest.raises(ConfigError, match=r"LidarConfig.cull_k=100 must be in \[0, candidates=64\]"):
+        lidar.LidarConfig(cull_k=100)  # the default list is 64 long
+    assert lidar.LidarConfig(candidates=0, cull_k=100).cull_k == 100
+    with pytest.raises(ConfigError, match="candidates"):
+        lidar.LidarConfig(candidates=-1)
+    # Lists only where they are shorter than the slots, and only with a cull.
+    assert EnvConfig(max_obstacles=40, num_obstacles=40).candidate_slots == 0
+    assert EnvConfig(max_obstacles=300, num_obstacles=300).candidate_slots == 64
+    assert EnvConfig(max_obstacles=300, num_obstacles=300, lidar=lidar.LidarConfig(cull_k=0)).candidate_slots == 0
+
+
+@pytest.mark.parametrize("n, lidar_range", [(300, 4.0), (300, 12.0), (40, 4.0)])
+def test_candidate_list_margin_bounds_where_the_list_scans_like_every_slot(n, lidar_range):
+    """Moved less than its margin from where the list was made, the sensor scans the same
+    through the list as through every slot; the margin is inf when the list holds every active
+    slot. Range 12 m puts every listed obstacle in range, so the second bound, (g_C - g_k) / 2,
+    sets the margin."""
+    cfg = lidar.LidarConfig(candidates=48, range=lidar_range)
+    fc = ForestConfig(num_obstacles=n, max_obstacles=300)
+    rng = np.random.default_rng(n + int(lidar_range))
+    trees = jax.jit(lambda k: forest.sample(k, fc, n))(jax.random.key(n))
+
+    @jax.jit
+    def scans(pos, move, quat):
+        idx, margin = lidar.candidate_list(trees, pos, 48, cfg)
+        moved = pos.at[:2].add(move)
+        via_list = lidar.scan_split(lidar.take_slots(trees, idx), moved, quat, cfg)[0]
+        return via_list, lidar.scan_split(trees, moved, quat, cfg)[0], margin
+
+    margins = []
+    for _ in range(40):
+        pos = jnp.asarray([*rng.uniform(-15, 15, 2), rng.uniform(0.5, 3.0)], jnp.float32)
+        quat = jnp.asarray(np.r_[1.0, rng.normal(0, 0.1, 3)] / np.linalg.norm(np.r_[1.0, rng.normal(0, 0.1, 3)]))
+        margin = float(scans(pos, jnp.zeros(2), quat)[2])
+        margins.append(margin)
+        step = min(margin, 30.0) * 0.999 * rng.uniform(0.5, 1.0)
+        heading = rng.uniform(0, 2 * np.pi)
+        via_list, via_all, _ = scans(pos, jnp.asarray([np.cos(heading), np.sin(heading)]) * step, quat)
+        np.testing.assert_array_equal(np.asarray(via_list), np.asarray(via_all))
+    if n < 48:
+        assert np.all(np.isinf(margins))
+    else:
+        assert np.all(np.isfinite(margins)) and min(margins) > 0.0, margins

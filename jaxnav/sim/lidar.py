@@ -29,19 +29,19 @@ class LidarConfig:
     range: float = param(4.0, lo=0.0, lo_open=True, unit="m")
     # Obstacles tested per scan: the nearest `cull_k` by horizontal gap; 0 tests all slots.
     cull_k: int = param(32, lo=0, hi=4096)
-    # 0: the cull ranks every slot each step. > 0: it ranks a per-env list of this many nearest
-    # slots instead, made at reset and remade (batch-wide, by VecNavEnv) once a drone may have
-    # flown `skin` from where its list was made, so the per-step cost no longer grows with the
-    # slots. Exact while the list holds every obstacle within range + skin (tested).
-    candidates: int = param(0, lo=0, hi=4096)
-    skin: float = param(1.0, lo=0.0, lo_open=True, hi=10.0, unit="m")
+    # > 0 (and fewer than the slots): the cull ranks a per-env list of this many nearest slots
+    # instead of every slot, so the per-step cost no longer grows with the slots. The list is
+    # made at reset and remade (batch-wide, by VecNavEnv) before its drone can have moved its
+    # `candidate_list` margin from where it was made, so the scan is the same as ranking every
+    # slot (tested). 0, or cull_k 0: every slot is ranked each step.
+    candidates: int = param(64, lo=0, hi=4096)
 
     def __post_init__(self) -> None:
         validate(self)
-        if self.candidates and not 0 < self.cull_k <= self.candidates:
+        if self.candidates and self.cull_k > self.candidates:
             raise ConfigError(
-                f"LidarConfig.candidates={self.candidates} needs cull_k in [1, candidates], got "
-                f"cull_k={self.cull_k} (the cull picks its {self.cull_k or 'all'} obstacles from the list)"
+                f"LidarConfig.cull_k={self.cull_k} must be in [0, candidates={self.candidates}]: the cull "
+                "picks its obstacles from the candidate list (raise candidates, or set candidates=0)"
             )
 
     @property
@@ -97,6 +97,19 @@ def nearest_slots(forest: Forest, pos: jax.Array, k: int) -> jax.Array:
     gap = jnp.linalg.norm(forest.xy - pos[:2], axis=-1) - forest.radius
     gap = jnp.where(forest.active, gap, jnp.inf)
     return jax.lax.top_k(-gap, k)[1]
+
+
+def candidate_list(forest: Forest, pos: jax.Array, size: int, cfg: LidarConfig) -> tuple[jax.Array, jax.Array]:
+    """The `size` active slots nearest `pos` [size], and the margin (m): how far the sensor may
+    move horizontally from `pos` while a cull that ranks only these slots still scans what one
+    ranking every slot does. An unlisted obstacle's gap, at least the list's last gap g_C at
+    `pos`, shrinks by at most the move s, so it can neither be in range (s < g_C - range) nor
+    among the cull_k nearest (s < (g_C - g_k) / 2). inf when the list holds every active slot."""
+    gap = jnp.linalg.norm(forest.xy - pos[:2], axis=-1) - forest.radius
+    neg_gap, idx = jax.lax.top_k(-jnp.where(forest.active, gap, jnp.inf), size)
+    g_c, g_k = -neg_gap[size - 1], -neg_gap[max(cfg.cull_k, 1) - 1]
+    margin = jnp.maximum(g_c - cfg.range, 0.5 * (g_c - g_k))
+    return idx, jnp.where(jnp.isinf(g_c), jnp.inf, margin)  # inf - inf would be nan
 
 
 def take_slots(forest: Forest, idx: jax.Array) -> Forest:

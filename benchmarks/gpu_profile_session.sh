@@ -1,42 +1,37 @@
 #!/usr/bin/env bash
-# One GPU command (about 7 min, #5's next step), JSON into $OUT, cheapest-to-most-informative
-# first so that a cut-short call still returns the A/Bs. Session 36 (one H200) split an iteration
-# kernel by kernel: the update's network was 57% of the kernel time, the encoder's sums over the
-# batch in the backward 26% (conv1 + conv2's bias sums 28 of 193 ms). Rejected since: a separate
-# ones-product for the bias sums (0.96x, session 37) and the batch-last layouts (wchn 0.61x, hwcn
-# 0.90x, session 38). Session 38 added `network.bias_grad=gemm` (the standard convs' bias as one
-# more row of their matmul weight: its gradient comes out of the weight-gradient GEMM, no
-# reduction; CPU-tested, same function; session 50, one H100: 0.97x, rejected). Session 52
-# added `network.grad_barrier` (each encoder layer's pre-activation cotangent materialised once,
-# for its consumers to read instead of each fusing the work that makes it; session 52, one H100:
-# 0.95x, rejected). This script A/Bs a candidate: NAME (default barrier), CAND its override
-# (default network.grad_barrier=true) and VARIANT its network_variants option (default barrier;
-# NAME=gemm CAND=network.bias_grad=gemm VARIANT=gemm reruns session 50's):
-# 1. the update alone, `hybrid` bf16 with and without it (benchmarks.network_variants, ~50 s);
+# One GPU command (about 7 min), JSON into $OUT, cheapest-to-most-informative first so that a
+# cut-short call still returns the A/Bs: a candidate override against the paper config. Session 36
+# (one H200) split an iteration kernel by kernel: the update's network was 57% of the kernel time,
+# the encoder's sums over the batch in the backward 26% (conv1 + conv2's bias sums 28 of 193 ms).
+# The network candidates this script A/B'd since were all slower and have been removed
+# (benchmarks/RESULTS.md, sessions 37-52). NAME names the candidate and CAND is its override (both
+# required, e.g. NAME=folded CAND=network.conv_impl=folded); VARIANTS, if set, are
+# benchmarks.network_variants variants to time for part 1 (e.g. "hybrid-bf16 folded-bf16"):
+# 1. (with VARIANTS) the update alone of those variants (~50 s);
 # 2. training throughput of the paper config in fresh processes on one card, alternating:
 #    default, candidate, default, candidate (two fresh runs of one setting spread up to 3.6%);
 # 3. the kernel profile with the candidate and XLA's command buffers off (inside a CUDA graph
 #    kernels lose their sources), to set beside session 36's prof_paper_nocmdbuf.json;
 # 4. (not with QUICK=1) the env alone at 16,384 envs (#5's 10M target).
-# NOPROF=1: parts 1-2 only (430 s of timeouts), to leave device time for a recipe run after it.
-# SHORT=1: part 1 and one fresh training run of each setting (260 s of timeouts), for when little
+# Timeouts below are without part 1, which adds 90 s.
+# NOPROF=1: parts 1-2 only (340 s of timeouts), to leave device time for a recipe run after it.
+# SHORT=1: part 1 and one fresh training run of each setting (170 s of timeouts), for when little
 # device time is left; a single pair cannot tell a difference under about 4% from run-to-run spread.
-# QUICK=1: parts 1-3 (the timeouts add up to 550 s; in session 38 the layout A/B's parts 1-3
-# took 425 s). All parts: 630 s of timeouts, more than one device command may take (600 s): run
-# it only with time to spare. The working tree plus .whl/ must stay under the device's 64 MiB.
+# QUICK=1: parts 1-3 (460 s of timeouts; in session 38 the layout A/B's parts 1-3 took 425 s).
+# All parts: 540 s of timeouts; with part 1, 630 s, more than one device command may take (600 s).
+# The working tree plus .whl/ must stay under the device's 64 MiB.
 set -o pipefail
-NAME=${NAME:-barrier}
-CAND=${CAND:-network.grad_barrier=true}
-VARIANT=${VARIANT:-barrier}
+: "${NAME:?set NAME (the candidate) and CAND (its override)}" "${CAND:?set CAND (the override to A/B)}"
 OUT=${OUT:-/tmp/jaxnav_out}
 mkdir -p "$OUT"
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader
 git log --oneline -1
 t=$(date +%s)
 say() { echo "[profile] $1 after $(( $(date +%s) - t )) s"; }
-timeout 90 python -m benchmarks.network_variants \
-  --variants hybrid-bf16 "hybrid-bf16:$VARIANT" --json "$OUT/update_$NAME.json"
-say "update alone done"
+if [ -n "$VARIANTS" ]; then
+  timeout 90 python -m benchmarks.network_variants --variants $VARIANTS --json "$OUT/update_$NAME.json"
+  say "update alone done"
+fi
 # The second run of each setting loads its executable from the persistent cache (compile time is
 # then the cache load; the timed steps are the same program), which saves about 80 s.
 export JAX_COMPILATION_CACHE_DIR=${JAX_COMPILATION_CACHE_DIR:-/tmp/jaxnav_jit_cache}

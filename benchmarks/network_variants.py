@@ -7,19 +7,13 @@ over minibatches of --batch), median of --reps timed calls after a warm-up, comp
 Variants: `shifted` (jaxnav's convs as shifted slices + matmul, f32), `shifted-bf16` (the same
 in bfloat16), `folded` / `folded-bf16` (elevation folded into channels, each layer one matmul
 over azimuth patches with a kernel-built structured weight), `hybrid` / `hybrid-bf16` (folded
-standard convs, shifted depthwise convs), `dense` / `dense-bf16` (each standard conv one matmul of
-the flattened grid with its Toeplitz matrix, depthwise as in `hybrid`), `flax-conv` (flax nn.Conv with
-feature_group_count for the depthwise layers),
-`mlp` (an MLP of about the same parameter count: the ceiling). A conv variant may end in
-`:gemm`, the standard convs' `network.bias_grad` (e.g. `hybrid-bf16:gemm`), and in
-`:hwcn` or `:wchn`, a batch-last `network.layout` (e.g. `hybrid-bf16:wchn`), and in `:barrier`,
-`network.grad_barrier` (e.g. `hybrid-bf16:barrier`).
+standard convs, shifted depthwise convs), `flax-conv` (flax nn.Conv with feature_group_count for
+the depthwise layers), `mlp` (an MLP of about the same parameter count: the ceiling).
 """
 
 from __future__ import annotations
 
 import argparse
-import dataclasses
 
 import flax.linen as nn
 import jax
@@ -75,21 +69,8 @@ def make(variant: str):
         networks.LidarEncoder = FlaxConvEncoder  # ActorCritic looks the encoder up at call time
         net = ActorCritic(NetworkConfig())
         return _Patched(net, original)
-    variant, *options = variant.split(":")
-    dtype = "bfloat16" if variant.endswith("bf16") else "float32"
-    impl = variant.removesuffix("-bf16")
-    kw = dict(compute_dtype=dtype, conv_impl=impl)
-    for o in options:
-        key = OPTIONS.get(o)
-        if key is None or key in kw:
-            raise SystemExit(f"variant option {o!r}: one of {LAYOUTS}, one of {BIAS_GRADS} and 'barrier', each once")
-        kw[key] = True if key == "grad_barrier" else o
-    return ActorCritic(NetworkConfig(**kw))
-
-
-_FIELDS = {f.name: f for f in dataclasses.fields(NetworkConfig)}
-LAYOUTS, BIAS_GRADS = (_FIELDS[k].metadata["choices"] for k in ("layout", "bias_grad"))
-OPTIONS = {o: "layout" for o in LAYOUTS} | {o: "bias_grad" for o in BIAS_GRADS} | {"barrier": "grad_barrier"}
+    dtype = "bfloat16" if variant.endswith("-bf16") else "float32"
+    return ActorCritic(NetworkConfig(compute_dtype=dtype, conv_impl=variant.removesuffix("-bf16")))
 
 
 class _Patched:
@@ -117,8 +98,6 @@ def main() -> None:
         "folded-bf16",
         "hybrid",
         "hybrid-bf16",
-        "dense",
-        "dense-bf16",
         "flax-conv",
         "mlp",
     ]

@@ -119,9 +119,21 @@ def _coerce(tp: Any, value: Any, name: str) -> Any:
 
 
 def from_dict(cls: type[T], data: dict, prefix: str = "") -> T:
-    """Build config `cls` from a (nested) dict; unknown keys raise ConfigError naming them."""
+    """Build config `cls` from a (nested) dict; unknown keys raise ConfigError naming them.
+
+    A key in `cls.RETIRED` (a removed option: key -> the value that meant today's behaviour) is
+    dropped at that value, so that runs saved before its removal still load, and refused at any
+    other.
+    """
     if data is None:
         data = {}
+    retired = getattr(cls, "RETIRED", {})
+    for k in sorted(set(data) & set(retired)):
+        if data[k] != retired[k]:
+            raise ConfigError(
+                f"{prefix}{k}={data[k]!r}: the option was removed; only {retired[k]!r}, what runs now, is read"
+            )
+    data = {k: v for k, v in data.items() if k not in retired}
     names = {f.name for f in dataclasses.fields(cls)}
     unknown = sorted(set(data) - names)
     if unknown:

@@ -1,4 +1,5 @@
 import textwrap
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -148,26 +149,16 @@ def _probe(net, params, obs):
     return dist.alpha.sum() + (v * obs[:, 20]).sum() + (c * obs[:, 40]).sum()
 
 
-def _assert_same_gradients(base, other, params, obs, atol):
-    """`other`'s gradient of `_probe` equals `base`'s leaf by leaf; returns `base`'s."""
-    ga, gb = (jax.jit(jax.grad(lambda p, n=n: _probe(n, p, obs)))(params) for n in (base, other))
-    for a, b in zip(jax.tree.leaves(ga), jax.tree.leaves(gb), strict=True):
-        np.testing.assert_allclose(b, a, rtol=1e-4, atol=atol)
-    return ga
-
-
 @pytest.mark.parametrize(
     ("dsc", "impl"),
     [
         (True, "folded"),
         (True, "hybrid"),
-        (True, "dense"),
         # The standard-conv ablation's lowering is the folded one of conv1/conv2 above (kept
         # off the default run for CI time).
         pytest.param(False, "folded", marks=pytest.mark.slow),
         # Without depthwise layers "hybrid" runs the same code as "folded".
         pytest.param(False, "hybrid", marks=pytest.mark.slow),
-        pytest.param(False, "dense", marks=pytest.mark.slow),
     ],
 )
 def test_conv_lowerings_compute_the_same_function_with_the_same_params(dsc, impl):
@@ -181,11 +172,13 @@ def test_conv_lowerings_compute_the_same_function_with_the_same_params(dsc, impl
 
     f_shifted, f_other = (jax.jit(lambda p, n=n: _probe(n, p, obs)) for n in (shifted, other))
     np.testing.assert_allclose(f_other(params), f_shifted(params), rtol=1e-5)
-    _assert_same_gradients(shifted, other, params, obs, atol=1e-5)
+    ga, gb = (jax.jit(jax.grad(lambda p, n=n: _probe(n, p, obs)))(params) for n in (shifted, other))
+    for a, b in zip(jax.tree.leaves(ga), jax.tree.leaves(gb), strict=True):
+        np.testing.assert_allclose(b, a, rtol=1e-4, atol=1e-5)
 
 
 def test_encoder_dense_is_flax_dense_with_the_same_params():
-    """The encoder's own `Dense` (for the batch-last layouts) initialises and computes as `nn.Dense`."""
+    """The encoder's own `Dense` initialises and computes as `nn.Dense`."""
     import flax.linen as nn
 
     from jaxnav.agents.networks import Dense
@@ -199,163 +192,24 @@ def test_encoder_dense_is_flax_dense_with_the_same_params():
         np.testing.assert_array_equal(ours.apply(p, x), theirs.apply(q, x))
 
 
-def _all_eqns(jaxpr):
-    """The equations of a jaxpr and of every jaxpr nested in them (jit, custom rules)."""
-    for e in jaxpr.eqns:
-        yield e
-        for v in e.params.values():
-            for sub in v if isinstance(v, tuple | list) else (v,):
-                inner = getattr(sub, "jaxpr", sub)
-                if hasattr(inner, "eqns"):
-                    yield from _all_eqns(inner)
-
-
-@pytest.mark.parametrize("lowering", ["folded", "shifted", "dense"])
-def test_bias_grad_gemm_leaves_no_bias_sum_over_the_batch(lowering):
-    """What gemm is for: the backward of a `Conv` with `bias_grad="gemm"` has no reduction over
-    the batch axis (its bias gradient is part of the weight-gradient product); `y + b`'s has."""
-    from jaxnav.agents.networks import Conv
-
-    batch = 11  # no other axis of the program has this size
-    x = jax.random.normal(jax.random.key(0), (batch, 36, 4, 2))
-
-    def batch_sums(how):
-        conv = Conv(16, (5, 3), (2, 1), lowering=lowering, bias_grad=how)
-        params = conv.init(jax.random.key(1), x)
-        r = jax.random.normal(jax.random.key(2), conv.apply(params, x).shape)
-        jaxpr = jax.make_jaxpr(jax.grad(lambda p: jnp.vdot(conv.apply(p, x), r)))(params)
-        eqns = [e for e in _all_eqns(jaxpr.jaxpr) if e.primitive.name == "reduce_sum"]
-        return [e for e in eqns if 0 in e.params["axes"] and e.invars[0].aval.shape[0] == batch]
-
-    assert batch_sums("autodiff")
-    assert not batch_sums("gemm")
-
-
-def _random_biases(params, key):
-    """params with every bias drawn from N(0, 0.3^2) (they start at zero)."""
-    flat, tree = jax.tree_util.tree_flatten_with_path(params)
-    keys = jax.random.split(key, len(flat))
-    draw = [p[-1].key == "bias" for p, _ in flat]
-    leaves = [0.3 * jax.random.normal(k, x.shape) if d else x for k, d, (_, x) in zip(keys, draw, flat, strict=True)]
-    return jax.tree.unflatten(tree, leaves)
-
-
-@pytest.mark.parametrize(
-    ("dsc", "impl"),
-    [
-        (True, "hybrid"),  # the paper config's lowering: conv1 and conv2 folded
-        (True, "shifted"),
-        (True, "dense"),
-        # Standard convs at layers 3-4 (strides (1, 2) and (3, 2): two and one output elevations).
-        pytest.param(False, "folded", marks=pytest.mark.slow),
-        pytest.param(False, "dense", marks=pytest.mark.slow),
-    ],
-)
-def test_bias_grad_gemm_gives_the_same_function_and_gradient(dsc, impl):
-    """`network.bias_grad="gemm"` (a standard conv's bias as one more row of its matmul weight)
-    changes how the backward gets the bias gradients, not the function: the same parameters,
-    outputs and gradients as `y + b` in float32, the outputs to rounding in bfloat16. The biases
-    are drawn at random: at their zero init a misplaced bias row would not show."""
-    from jaxnav.agents.networks import ActorCritic
-
-    obs = jax.random.uniform(jax.random.key(1), (37, 157))
-    for dtype in ("float32", "bfloat16"):
-        base, other = (
-            ActorCritic(NetworkConfig(dsc=dsc, conv_impl=impl, compute_dtype=dtype, bias_grad=h))
-            for h in ("autodiff", "gemm")
-        )
-        params = base.init(jax.random.key(0), obs)["params"]
-        assert jax.tree.structure(params) == jax.tree.structure(other.init(jax.random.key(0), obs)["params"])
-        params = _random_biases(params, jax.random.key(3))
-        a, b = (jax.jit(lambda p, n=n: _probe(n, p, obs))(params) for n in (base, other))
-        np.testing.assert_allclose(b, a, rtol=1e-5 if dtype == "float32" else 1e-2)
-        if dtype == "float32":
-            enc = _assert_same_gradients(base, other, params, obs, atol=1e-5)["encoder"]
-            convs = [k for k in enc if k.startswith("conv")]
-            assert len(convs) == (2 if dsc else 4)
-            assert all(float(jnp.abs(enc[k]["bias"]).max()) > 0 for k in convs)
-
-
-@pytest.mark.parametrize(("dsc", "impl", "layout"), [(True, "hybrid", "nhwc"), (False, "folded", "wchn")])
-def test_grad_barrier_keeps_the_function_and_puts_one_barrier_per_encoder_layer_in_the_backward(dsc, impl, layout):
-    """`network.grad_barrier` changes only how the backward is fused: the same parameters,
-    outputs and gradients, and the gradient program holds one optimization barrier on each
-    encoder layer's pre-activation cotangent (6 with the DSC layers, 4 standard convs without)
-    and none in the forward. (XLA's CPU compiler drops barriers before fusing; the GPU's keeps
-    them through fusion, where they are meant to act.)"""
-    from jaxnav.agents.networks import ActorCritic
-
-    obs = jax.random.uniform(jax.random.key(1), (37, 157))
-    base, other = (
-        ActorCritic(NetworkConfig(dsc=dsc, conv_impl=impl, layout=layout, grad_barrier=g)) for g in (False, True)
-    )
-    params = _random_biases(base.init(jax.random.key(0), obs)["params"], jax.random.key(3))
-    assert jax.tree.structure(params) == jax.tree.structure(other.init(jax.random.key(0), obs)["params"])
-    a, b = (jax.jit(lambda p, n=n: _probe(n, p, obs))(params) for n in (base, other))
-    np.testing.assert_allclose(b, a, rtol=1e-6)
-    _assert_same_gradients(base, other, params, obs, atol=1e-6)
-
-    def barriers(net, grad):
-        f = jax.grad(lambda p: _probe(net, p, obs)) if grad else (lambda p: _probe(net, p, obs))
-        return sum(e.primitive.name == "optimization_barrier" for e in _all_eqns(jax.make_jaxpr(f)(params).jaxpr))
-
-    assert barriers(other, grad=True) == (6 if dsc else 4)
-    assert barriers(other, grad=False) == barriers(base, grad=True) == 0
-
-
-@pytest.mark.parametrize(
-    "dsc, impl, layout",
-    [
-        (True, "hybrid", "hwcn"),
-        (True, "hybrid", "wchn"),
-        pytest.param(True, "folded", "hwcn", marks=pytest.mark.slow),
-        (True, "folded", "wchn"),
-        # Standard convs at layers 3-4 (strides (1, 2) and (3, 2)): the Vanilla PPO ablation's network.
-        (False, "folded", "wchn"),
-        pytest.param(False, "folded", "hwcn", marks=pytest.mark.slow),
-    ],
-)
-def test_batch_last_layout_computes_the_same_function_with_the_same_params(dsc, impl, layout):
-    """A batch-last `network.layout` keeps the batch last through the conv stack: same parameter
-    tree, same outputs and gradients in float32; in bfloat16 the same outputs to bfloat16
-    rounding."""
-    from jaxnav.agents.networks import ActorCritic
-
-    obs = jax.random.uniform(jax.random.key(1), (37, 157))
-
-    def outputs(net, p):
-        dist, v, c = net.apply({"params": p}, obs)
-        return dist.alpha, dist.beta, v, c
-
-    for dtype in ("float32", "bfloat16"):
-        first, last = (
-            ActorCritic(NetworkConfig(dsc=dsc, conv_impl=impl, compute_dtype=dtype, layout=x)) for x in ("nhwc", layout)
-        )
-        params = first.init(jax.random.key(0), obs)["params"]
-        same = jax.tree.map(np.array_equal, params, last.init(jax.random.key(0), obs)["params"])
-        assert all(jax.tree.leaves(same))
-        for a, b in zip(outputs(first, params), outputs(last, params), strict=True):
-            # Every output element; bfloat16: within 1% of the output's scale (its rounding).
-            atol = 1e-5 if dtype == "float32" else 1e-2 * float(jnp.abs(a).max())
-            np.testing.assert_allclose(b, a, rtol=1e-5 if dtype == "float32" else 0, atol=atol)
-        if dtype == "float32":
-            ga = _assert_same_gradients(first, last, params, obs, atol=1e-5)
-            assert float(jnp.abs(ga["encoder"]["conv2"]["kernel"]).max()) > 0
-
-
-def test_batch_last_layout_rejects_the_lowerings_it_does_not_have():
+def test_removed_network_options_load_only_at_the_value_that_still_runs():
+    """Runs saved before the GPU-rejected lowerings were removed (their config.yaml names
+    `bias_grad: autodiff`, `layout: nhwc`) still load; any other value of those keys, and the
+    removed `conv_impl="dense"`, is refused by name."""
+    from jaxnav.checkpoint import read_config
+    from jaxnav.config import from_dict
     from jaxnav.configlib import ConfigError
 
-    with pytest.raises(ConfigError, match=r"NetworkConfig.conv_impl='shifted'.*layout='hwcn'.*'folded', 'hybrid'"):
-        NetworkConfig(conv_impl="shifted", layout="hwcn")
-    with pytest.raises(ConfigError, match=r"NetworkConfig.bias_grad='gemm'.*must be 'autodiff'"):
-        NetworkConfig(conv_impl="hybrid", layout="hwcn", bias_grad="gemm")
-    with pytest.raises(ConfigError, match=r"bias_grad='matmul' is not allowed"):
-        NetworkConfig(bias_grad="matmul")
-    with pytest.raises(ConfigError, match=r"NetworkConfig.conv_impl='dense'.*layout='wchn'"):
-        NetworkConfig(conv_impl="dense", layout="wchn")
-    with pytest.raises(ConfigError, match=r"layout='nchw' is not allowed"):
-        NetworkConfig(layout="nchw")
+    old = {"conv_impl": "hybrid", "bias_grad": "autodiff", "layout": "nhwc", "grad_barrier": False}
+    assert from_dict({"network": old}).network == NetworkConfig(conv_impl="hybrid")
+    for key, value in (("bias_grad", "gemm"), ("layout", "wchn"), ("grad_barrier", True)):
+        with pytest.raises(ConfigError, match=rf"network\.{key}={value!r}: the option was removed"):
+            from_dict({"network": {key: value}})
+    with pytest.raises(ConfigError, match=r"conv_impl='dense' is not allowed"):
+        NetworkConfig(conv_impl="dense")
+    shipped = Path(__file__).parents[1] / "checkpoints" / "paper_full_s5"  # its config.yaml has both keys
+    if shipped.is_dir():
+        assert read_config(shipped).network.conv_impl == "hybrid"
 
 
 TWO_DEVICES = textwrap.dedent(

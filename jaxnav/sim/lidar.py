@@ -107,7 +107,8 @@ def candidate_list(forest: Forest, pos: jax.Array, size: int, cfg: LidarConfig) 
     among the cull_k nearest (s < (g_C - g_k) / 2). inf when the list holds every active slot."""
     gap = jnp.linalg.norm(forest.xy - pos[:2], axis=-1) - forest.radius
     neg_gap, idx = jax.lax.top_k(-jnp.where(forest.active, gap, jnp.inf), size)
-    g_c, g_k = -neg_gap[size - 1], -neg_gap[max(cfg.cull_k, 1) - 1]
+    g_c = -neg_gap[size - 1]
+    g_k = -neg_gap[cfg.cull_k - 1] if cfg.cull_k else g_c  # no cull: only the range bound
     margin = jnp.maximum(g_c - cfg.range, 0.5 * (g_c - g_k))
     return idx, jnp.where(jnp.isinf(g_c), jnp.inf, margin)  # inf - inf would be nan
 

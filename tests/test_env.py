@@ -304,6 +304,10 @@ def test_candidate_list_config_is_checked():
     with pytest.raises(ConfigError, match=r"LidarConfig.cull_k=100 must be in \[0, candidates=64\]"):
         lidar.LidarConfig(cull_k=100)  # the default list is 64 long
     assert lidar.LidarConfig(candidates=0, cull_k=100).cull_k == 100
+    # Session 58's `skin` is read at its default and refused at any other value, by name.
+    assert from_dict(lidar.LidarConfig, {"skin": 1.0, "candidates": 48}).candidates == 48
+    with pytest.raises(ConfigError, match=r"skin=0.5: the option was removed"):
+        from_dict(lidar.LidarConfig, {"skin": 0.5})
     with pytest.raises(ConfigError, match="candidates"):
         lidar.LidarConfig(candidates=-1)
     # Lists only where they are shorter than the slots, and only with a cull.

@@ -8,6 +8,7 @@ sensor are tested, so the cost stays flat when the number of obstacle slots grow
 from __future__ import annotations
 
 import dataclasses
+from typing import Any, ClassVar
 
 import jax
 import jax.numpy as jnp
@@ -35,6 +36,10 @@ class LidarConfig:
     # `candidate_list` margin from where it was made, so the scan is the same as ranking every
     # slot (tested). 0, or cull_k 0: every slot is ranked each step.
     candidates: int = param(64, lo=0, hi=4096)
+
+    # Session 58's fixed remake distance, replaced by the exact margin: runs saved with its
+    # default still load (`configlib.from_dict`); they compute the same scans.
+    RETIRED: ClassVar[dict[str, Any]] = {"skin": 1.0}
 
     def __post_init__(self) -> None:
         validate(self)

@@ -6,13 +6,12 @@
 Each variant runs `--steps` env steps in one jitted `lax.scan`; compile time is printed
 separately and steps/s is the median of `--reps` timed repetitions after a warm-up.
 Variants: `env` (VecNavEnv.step: physics + LiDAR + reward + auto-reset), `env-no-reset`
-(vmapped NavEnv.step), `brute-lidar` (env with every obstacle slot tested), `physics`
+(`vec_env.batch_step`: the same step without auto-reset), `brute-lidar` (env with every obstacle slot tested), `physics`
 (controller + mjx.step substeps only, the floor for this physics). A `-eulerdamp` suffix
 (`env-eulerdamp`, `physics-eulerdamp`) turns MuJoCo's default Euler damping re-solve back on,
 the model before session 56, so that one run can A/B the flag (same trajectories, tested).
 `env` culls from per-env candidate lists where the slots outnumber them (`lidar.candidates`,
-64 by default); `env-all-slots` ranks every slot each step instead (`lidar.candidates=0`), and
-so does `env-no-reset`, whose lone NavEnv.step would remake a list per env every step.
+64 by default); `env-all-slots` ranks every slot each step instead (`lidar.candidates=0`).
 `lidar` times the scans alone (cull + cast + ground, at positions jittered around the drones),
 so that "steps/s" there are scans of every drone per second.
 """
@@ -21,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import functools
 
 import jax
 import jax.numpy as jnp
@@ -29,7 +29,7 @@ from mujoco import mjx
 
 from benchmarks.common import compile_and_time, device_name, median, print_table, versions, write_json
 from jaxnav.env import EnvConfig, NavEnv
-from jaxnav.vec_env import VecNavEnv
+from jaxnav.vec_env import VecNavEnv, batch_step
 
 
 def rollout_fn(step, steps: int):
@@ -83,8 +83,8 @@ def make_env(variant: str, base: EnvConfig) -> tuple[NavEnv, str]:
     kind, lidar_changes = variant.removesuffix("-eulerdamp"), {}
     if kind == "brute-lidar":
         kind, lidar_changes = "env", {"cull_k": 0}
-    elif kind in ("env-all-slots", "env-no-reset"):
-        kind, lidar_changes = kind.removesuffix("-all-slots"), {"candidates": 0}
+    elif kind == "env-all-slots":
+        kind, lidar_changes = "env", {"candidates": 0}
     if kind not in ("env", "env-no-reset", "physics", "lidar"):
         raise SystemExit(f"unknown variant {variant!r}")
     env = NavEnv(dataclasses.replace(base, lidar=dataclasses.replace(base.lidar, **lidar_changes)))
@@ -119,7 +119,7 @@ def main() -> None:
                 elif kind == "lidar":
                     fn = lidar_fn(env, args.steps)
                 elif kind == "env-no-reset":
-                    fn = rollout_fn(jax.vmap(env.step), args.steps)
+                    fn = rollout_fn(functools.partial(batch_step, env), args.steps)
                 else:
                     fn = rollout_fn(vec.step, args.steps)
                 compile_s, times = compile_and_time(fn, (state, jax.random.key(1)), args.reps)

@@ -16,6 +16,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxnav.env import CAUSE_FIELDS, EnvConfig, NavEnv
+from jaxnav.vec_env import batch_step
 
 EPISODE_FIELDS = ("return", "cost", "length", "success", "collision", "abnormal", "timeout")
 ENDINGS = ("success", "collision", "abnormal", "timeout", *CAUSE_FIELDS)  # 0/1 at an episode's last step
@@ -58,7 +59,7 @@ def _rollout(act, params, env: NavEnv, episodes: int, seed: int) -> dict[str, ja
 
         def step(carry, _):
             state, alive, acc = carry
-            nxt = jax.vmap(env.step)(state, act(params, state.obs))
+            nxt = batch_step(env, state, act(params, state.obs))
             m = nxt.metrics
             acc = {
                 "return": acc["return"] + alive * nxt.reward,

@@ -22,6 +22,32 @@ from jaxnav.env import NavEnv
 _STEP_KEYS = ("truncation", "cost", "final_obs")
 
 
+def batch_step(env: NavEnv, state: State, action: jax.Array) -> State:
+    """`env.step` over a leading batch axis (no reset). The cull's candidate lists are remade
+    for the whole batch at once, and only when due, instead of being ranked per env every step."""
+    if env.config.candidate_slots:
+        state = _remake_candidates_if_due(env, state)
+    return jax.vmap(lambda s, a: env._step(s, a, remake_candidates=False))(state, action)
+
+
+def _remake_candidates_if_due(env: NavEnv, state: State) -> State:
+    """Remake every env's cull candidates, in one batch, when any drone may end this step
+    its list's margin from where the list was made. A step flies |v| dt plus under 2 mm
+    (tilt-limited acceleration), so 2 |v| dt + 5 cm bounds it."""
+    d = state.pipeline_state
+    reach = jnp.linalg.norm(d.qpos[:, :2] - state.info["anchor"], axis=-1)
+    reach += 2.0 * jnp.linalg.norm(d.qvel[:, :2], axis=-1) * env.dt + 0.05
+    due = jnp.any(reach >= state.info["margin"])
+
+    # Only the lists pass through the cond: returning all of `info` could copy the forests.
+    lists = jax.lax.cond(
+        due,
+        lambda: jax.vmap(env._candidate_list)(state.info["forest"], d.qpos[:, :3]),
+        lambda: env._list_of(state.info),
+    )
+    return state.replace(info={**state.info, **lists})
+
+
 class VecNavEnv(Wrapper):
     """`num_envs` copies of a NavEnv. reset(key) -> State with a leading [num_envs] axis."""
 
@@ -41,31 +67,12 @@ class VecNavEnv(Wrapper):
 
     def step(self, state: State, action: jax.Array) -> State:
         """Step all envs; those that finished restart in a fresh world (same density)."""
-        if self.env.config.candidate_slots:
-            state = self._remake_candidates_if_due(state)
-        state = jax.vmap(lambda s, a: self.env._step(s, a, remake_candidates=False))(state, action)
+        state = batch_step(self.env, state, action)
         state.info["final_obs"] = state.obs
         done = state.done.astype(bool)
         if self.reset_slots >= self.num_envs:
             return self._reset_all(state, done)
         return jax.lax.cond(jnp.sum(done) > self.reset_slots, self._reset_all, self._reset_some, state, done)
-
-    def _remake_candidates_if_due(self, state: State) -> State:
-        """Remake every env's cull candidates, in one batch, when any drone may end this step
-        its list's margin from where the list was made. A step flies |v| dt plus under 2 mm
-        (tilt-limited acceleration), so 2 |v| dt + 5 cm bounds it."""
-        d = state.pipeline_state
-        reach = jnp.linalg.norm(d.qpos[:, :2] - state.info["anchor"], axis=-1)
-        reach += 2.0 * jnp.linalg.norm(d.qvel[:, :2], axis=-1) * self.env.dt + 0.05
-        due = jnp.any(reach >= state.info["margin"])
-
-        # Only the lists pass through the cond: returning all of `info` could copy the forests.
-        lists = jax.lax.cond(
-            due,
-            lambda: jax.vmap(self.env._candidate_list)(state.info["forest"], d.qpos[:, :3]),
-            lambda: self.env._list_of(state.info),
-        )
-        return state.replace(info={**state.info, **lists})
 
     def _fresh(self, state: State, idx: jax.Array) -> tuple[tuple, jax.Array]:
         """Fresh episodes for envs `idx`: (pipeline_state, obs, info parts), next rng."""

@@ -99,9 +99,14 @@ def _cylinder_hits(origin: jax.Array, dirs: jax.Array, xy, radius, height, valid
 
 def nearest_slots(forest: Forest, pos: jax.Array, k: int) -> jax.Array:
     """Indices [k] of the active cylinders with the smallest horizontal gap to `pos`."""
+    return _nearest(forest, pos, k)[1]
+
+
+def _nearest(forest: Forest, pos: jax.Array, k: int) -> tuple[jax.Array, jax.Array]:
+    """(horizontal gaps [k], ascending, inf for inactive slots; their slot indices [k])."""
     gap = jnp.linalg.norm(forest.xy - pos[:2], axis=-1) - forest.radius
-    gap = jnp.where(forest.active, gap, jnp.inf)
-    return jax.lax.top_k(-gap, k)[1]
+    neg_gap, idx = jax.lax.top_k(-jnp.where(forest.active, gap, jnp.inf), k)
+    return -neg_gap, idx
 
 
 def candidate_list(forest: Forest, pos: jax.Array, size: int, cfg: LidarConfig) -> tuple[jax.Array, jax.Array]:
@@ -110,10 +115,9 @@ def candidate_list(forest: Forest, pos: jax.Array, size: int, cfg: LidarConfig) 
     ranking every slot does. An unlisted obstacle's gap, at least the list's last gap g_C at
     `pos`, shrinks by at most the move s, so it can neither be in range (s < g_C - range) nor
     among the cull_k nearest (s < (g_C - g_k) / 2). inf when the list holds every active slot."""
-    gap = jnp.linalg.norm(forest.xy - pos[:2], axis=-1) - forest.radius
-    neg_gap, idx = jax.lax.top_k(-jnp.where(forest.active, gap, jnp.inf), size)
-    g_c = -neg_gap[size - 1]
-    g_k = -neg_gap[cfg.cull_k - 1] if cfg.cull_k else g_c  # no cull: only the range bound
+    gap, idx = _nearest(forest, pos, size)
+    g_c = gap[size - 1]
+    g_k = gap[cfg.cull_k - 1] if cfg.cull_k else g_c  # no cull: only the range bound
     margin = jnp.maximum(g_c - cfg.range, 0.5 * (g_c - g_k))
     return idx, jnp.where(jnp.isinf(g_c), jnp.inf, margin)  # inf - inf would be nan
 

@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import time
+import traceback
 
 import jax
 import jax.numpy as jnp
@@ -97,15 +98,22 @@ def main() -> None:
         fused, block, warps = _parse(variant)
         fused_encoder.BLOCK, fused_encoder.NUM_WARPS = block, warps
         act_net = net.clone(fused_encoder=fused)
-        row = dict(variant=variant, **(_errors(net, act_net, params, obs) if fused else {}))
-        c, t = compile_and_time(_rollout_forward(act_net, args.steps), (params, obs, jax.random.key(2)), args.reps)
+        row = dict(variant=variant)
+        try:  # a variant the GPU compiler refuses is reported, and the others still run
+            row.update(_errors(net, act_net, params, obs) if fused else {})
+            c, t = compile_and_time(_rollout_forward(act_net, args.steps), (params, obs, jax.random.key(2)), args.reps)
+        except Exception:  # noqa: BLE001
+            traceback.print_exc()
+            row["error"] = traceback.format_exc(limit=1).strip().splitlines()[-1][:200]
+            rows.append(row)
+            continue
         row.update(compile_s=c, ms_per_rollout=1e3 * median(t), samples_per_s=args.batch * args.steps / median(t))
         rows.append(row)
         print_table([row], list(row))
         write_json(args.json, args=vars(args), rows=rows)
     print()
     cols = ["variant", "compile_s", "ms_per_rollout", "samples_per_s"]
-    print_table(rows, cols)
+    print_table([r for r in rows if "error" not in r], cols)
 
 
 if __name__ == "__main__":

@@ -85,6 +85,7 @@ def main() -> None:
     p.add_argument("--steps", type=int, default=32)
     p.add_argument("--reps", type=int, default=3)
     p.add_argument("--variants", nargs="+", default=["xla", "pallas", "pallas:b32", "xla"])
+    p.add_argument("--no-check", action="store_true", help="skip the comparison with XLA (one compile less)")
     p.add_argument("--json", default=None)
     p.add_argument("overrides", nargs="*")
     args = p.parse_args()
@@ -100,7 +101,7 @@ def main() -> None:
         act_net = net.clone(fused_encoder=fused)
         row = dict(variant=variant)
         try:  # a variant the GPU compiler refuses is reported, and the others still run
-            row.update(_errors(net, act_net, params, obs) if fused else {})
+            row.update(_errors(net, act_net, params, obs) if fused and not args.no_check else {})
             c, t = compile_and_time(_rollout_forward(act_net, args.steps), (params, obs, jax.random.key(2)), args.reps)
         except Exception:  # noqa: BLE001
             traceback.print_exc()

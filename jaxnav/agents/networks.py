@@ -34,7 +34,7 @@ import numpy as np
 from jax import lax
 
 from jaxnav.agents.distributions import Beta
-from jaxnav.configlib import ConfigError, param, validate
+from jaxnav.configlib import param, validate
 
 
 @dataclasses.dataclass(frozen=True)
@@ -63,10 +63,6 @@ class NetworkConfig:
     # comparing trainers with brax's MLP PPO (benchmarks/vs_brax.py).
     encoder: str = param("conv", choices=("conv", "mlp"))
     mlp_hidden: int = param(336, lo=1, hi=8192, doc="hidden width of the mlp encoder")
-    # "pallas" runs the rollout's policy forward (never the update's) through one fused Pallas
-    # kernel for the conv encoder (agents/fused_encoder.py): the same function, rounded once
-    # per layer instead of once per op.
-    rollout_encoder: str = param("xla", choices=("xla", "pallas"))
 
     # Options since removed (GPU-rejected lowerings), each with the one value that meant what the
     # network does now: `configlib.from_dict` drops a key at that value, so that runs saved with
@@ -75,12 +71,6 @@ class NetworkConfig:
 
     def __post_init__(self) -> None:
         validate(self)
-        if self.rollout_encoder == "pallas":
-            from jaxnav.agents.fused_encoder import supports
-
-            why = supports(self)
-            if why:
-                raise ConfigError(f"NetworkConfig.rollout_encoder='pallas' {why}; use rollout_encoder='xla'")
 
 
 # (kernel (az, el), stride (az, el)) per conv layer.
@@ -227,18 +217,12 @@ class LidarEncoder(nn.Module):
     `encoder="mlp"` one dense hidden layer over the flattened grid)."""
 
     cfg: NetworkConfig
-    fused: bool = False  # the conv stack and embedding as one Pallas kernel (forward only)
 
     @nn.compact
     def __call__(self, scan: jax.Array) -> jax.Array:
         act = ACTIVATIONS[self.cfg.activation]
         dt = jnp.dtype(self.cfg.compute_dtype)
         dense = functools.partial(Dense, dtype=dt)
-        if self.fused and not self.is_initializing():
-            from jaxnav.agents.fused_encoder import encoder_embedding
-
-            x = encoder_embedding(self.variables["params"], scan, self.cfg)
-            return nn.LayerNorm(name="embed_norm")(x)
         if self.cfg.encoder == "mlp":
             x = act(dense(self.cfg.mlp_hidden, name="hidden")(scan.reshape(*scan.shape[:-2], -1)))
         else:
@@ -261,14 +245,9 @@ class LidarEncoder(nn.Module):
 
 
 class ActorCritic(nn.Module):
-    """obs [B, 157] -> (Beta policy, reward value [B], cost value [B]).
-
-    `fused_encoder=True` (same parameters) runs the LiDAR encoder as one Pallas kernel: forward
-    only, for acting (see `NetworkConfig.rollout_encoder`).
-    """
+    """obs [B, 157] -> (Beta policy, reward value [B], cost value [B])."""
 
     cfg: NetworkConfig
-    fused_encoder: bool = False
     num_azimuth: int = 36
     num_elevation: int = 4
     action_size: int = 3
@@ -278,7 +257,7 @@ class ActorCritic(nn.Module):
         act = ACTIVATIONS[self.cfg.activation]
         proprio = obs[..., :13]
         scan = obs[..., 13:].reshape(*obs.shape[:-1], self.num_azimuth, self.num_elevation)
-        lidar = LidarEncoder(self.cfg, fused=self.fused_encoder, name="encoder")(scan)
+        lidar = LidarEncoder(self.cfg, name="encoder")(scan)
         state = nn.Dense(self.cfg.state_dim, name="state_embed")(proprio)
         h = jnp.concatenate([lidar, act(state)], axis=-1)
         for i, width in enumerate(self.cfg.trunk):

@@ -251,12 +251,8 @@ def make_program(
     def shard(tree):
         return jax.tree.map(lambda x: jax.lax.with_sharding_constraint(x, batch_sharding), tree)
 
-    # Acting (rollout, bootstrap and truncation values) may use the fused encoder kernel; the
-    # update always differentiates `net` itself.
-    act_net = net.clone(fused_encoder=True) if net.cfg.rollout_encoder == "pallas" else net
-
     def policy(params, obs):
-        return act_net.apply({"params": params}, obs)
+        return net.apply({"params": params}, obs)
 
     def init(key: jax.Array) -> TrainState:
         k_param, k_env, k_run = jax.random.split(key, 3)

@@ -6,8 +6,9 @@
 Each variant runs `--steps` env steps in one jitted `lax.scan`; compile time is printed
 separately and steps/s is the median of `--reps` timed repetitions after a warm-up.
 Variants: `env` (VecNavEnv.step: physics + LiDAR + reward + auto-reset), `env-no-reset`
-(`vec_env.batch_step`: the same step without auto-reset), `brute-lidar` (env with every obstacle slot tested), `physics`
-(controller + mjx.step substeps only, the floor for this physics). A `-eulerdamp` suffix
+(`vec_env.batch_step`: the same step without auto-reset), `brute-lidar` (env with every
+obstacle slot tested), `physics` (controller + mjx.step substeps only, the floor for this
+physics). A `-eulerdamp` suffix
 (`env-eulerdamp`, `physics-eulerdamp`) turns MuJoCo's default Euler damping re-solve back on,
 the model before session 56, so that one run can A/B the flag (same trajectories, tested).
 `env` culls from per-env candidate lists where the slots outnumber them (`lidar.candidates`,

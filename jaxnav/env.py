@@ -222,9 +222,10 @@ class NavEnv(Env):
             act=jnp.where(finite, data.act, old.act),
         )
         if cfg.candidate_slots and remake_candidates:
+            # Ranked only when stale (under a vmap the cond becomes a select of both branches).
             stale = jnp.linalg.norm(data.qpos[:2] - info["anchor"]) >= info["margin"]
-            fresh = self._candidate_list(world, data.qpos[:3])
-            info = {**info, **jax.tree.map(lambda new, old: jnp.where(stale, new, old), fresh, self._list_of(info))}
+            lists = jax.lax.cond(stale, lambda: self._candidate_list(world, data.qpos[:3]), lambda: self._list_of(info))
+            info = {**info, **lists}
         near = self._near(info)  # the slots the LiDAR cull and the collision check rank
         distances, obstacles = self._scan(near, data)
         pos, quat, vel = data.qpos[:3], data.qpos[3:7], data.qvel[:3]
@@ -314,6 +315,7 @@ class NavEnv(Env):
 
     @staticmethod
     def _list_of(info: dict) -> dict[str, jax.Array]:
+        """The candidate-list entries of `info` (the keys `_candidate_list` makes)."""
         return {k: info[k] for k in ("candidates", "anchor", "margin")}
 
     def _observe(self, world: forest.Forest, data: mjx.Data, distances: jax.Array) -> jax.Array:

@@ -337,7 +337,8 @@ def test_candidate_list_margin_bounds_where_the_list_scans_like_every_slot(n, li
     margins = []
     for _ in range(40):
         pos = jnp.asarray([*rng.uniform(-15, 15, 2), rng.uniform(0.5, 3.0)], jnp.float32)
-        quat = jnp.asarray(np.r_[1.0, rng.normal(0, 0.1, 3)] / np.linalg.norm(np.r_[1.0, rng.normal(0, 0.1, 3)]))
+        q = np.r_[1.0, rng.normal(0, 0.1, 3)]
+        quat = jnp.asarray(q / np.linalg.norm(q), jnp.float32)
         margin = float(scans(pos, jnp.zeros(2), quat)[2])
         margins.append(margin)
         step = min(margin, 30.0) * 0.999 * rng.uniform(0.5, 1.0)

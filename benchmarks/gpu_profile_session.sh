@@ -5,7 +5,8 @@
 # the encoder's sums over the batch in the backward 26% (conv1 + conv2's bias sums 28 of 193 ms).
 # The network candidates this script A/B'd since were all slower and have been removed
 # (benchmarks/RESULTS.md, sessions 37-52). NAME names the candidate and CAND is its override (both
-# required, e.g. NAME=folded CAND=network.conv_impl=folded); VARIANTS, if set, are
+# required, e.g. NAME=folded CAND=network.conv_impl=folded; CAND may hold several overrides,
+# space-separated); VARIANTS, if set, are
 # benchmarks.network_variants variants to time for part 1 (e.g. "hybrid-bf16 folded-bf16"):
 # 1. (with VARIANTS) the update alone of those variants (~50 s);
 # 2. training throughput of the paper config in fresh processes on one card, alternating:
@@ -37,15 +38,15 @@ fi
 export JAX_COMPILATION_CACHE_DIR=${JAX_COMPILATION_CACHE_DIR:-/tmp/jaxnav_jit_cache}
 TT="python -m benchmarks.train_throughput --config configs/paper.yaml --iterations 3 --reps 3"
 timeout 85 $TT --json "$OUT/tt_default_1.json"
-timeout 85 $TT --json "$OUT/tt_${NAME}_1.json" "$CAND"
+timeout 85 $TT --json "$OUT/tt_${NAME}_1.json" $CAND
 [ -n "$SHORT" ] && { say "short A/B done"; exit 0; }
 timeout 85 $TT --json "$OUT/tt_default_2.json"
-timeout 85 $TT --json "$OUT/tt_${NAME}_2.json" "$CAND"
+timeout 85 $TT --json "$OUT/tt_${NAME}_2.json" $CAND
 say "A/Bs done"
 [ -n "$NOPROF" ] && exit 0
 PROF="python -m benchmarks.profile_kernels --config configs/paper.yaml --iterations 2"
 XLA_FLAGS=--xla_gpu_enable_command_buffer= timeout 120 $PROF --top 45 --json "$OUT/prof_${NAME}_nocmdbuf.json" \
-  "$CAND"
+  $CAND
 say "kernels done"
 [ -n "$QUICK" ] && exit 0
 timeout 80 python -m benchmarks.env_throughput --num-envs 16384 --variants env --steps 100 --json "$OUT/env16k.json"

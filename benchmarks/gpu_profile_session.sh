@@ -4,7 +4,7 @@
 # (one H200) split an iteration kernel by kernel: the update's network was 57% of the kernel time,
 # the encoder's sums over the batch in the backward 26% (conv1 + conv2's bias sums 28 of 193 ms).
 # The network candidates this script A/B'd since were all slower and have been removed
-# (benchmarks/RESULTS.md, sessions 37-52). NAME names the candidate and CAND is its override (both
+# (benchmarks/RESULTS.md, sessions 37-61). NAME names the candidate and CAND is its override (both
 # required, e.g. NAME=folded CAND=network.conv_impl=folded; CAND may hold several overrides,
 # space-separated); VARIANTS, if set, are
 # benchmarks.network_variants variants to time for part 1 (e.g. "hybrid-bf16 folded-bf16"):

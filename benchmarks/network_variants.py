@@ -8,8 +8,7 @@ Variants: `shifted` (jaxnav's convs as shifted slices + matmul, f32), `shifted-b
 in bfloat16), `folded` / `folded-bf16` (elevation folded into channels, each layer one matmul
 over azimuth patches with a kernel-built structured weight), `hybrid` / `hybrid-bf16` (folded
 standard convs, shifted depthwise convs), `flax-conv` (flax nn.Conv with feature_group_count for
-the depthwise layers), `mlp` (an MLP of about the same parameter count: the ceiling). A lowering
-takes `NetworkConfig` fields after a colon: `hybrid-bf16:depthwise_vjp=gather,patch_vjp=gather`.
+the depthwise layers), `mlp` (an MLP of about the same parameter count: the ceiling).
 """
 
 from __future__ import annotations
@@ -70,10 +69,8 @@ def make(variant: str):
         networks.LidarEncoder = FlaxConvEncoder  # ActorCritic looks the encoder up at call time
         net = ActorCritic(NetworkConfig())
         return _Patched(net, original)
-    base, _, extra = variant.partition(":")  # e.g. hybrid-bf16:depthwise_vjp=gather,patch_vjp=gather
-    dtype = "bfloat16" if base.endswith("-bf16") else "float32"
-    fields = dict(kv.split("=", 1) for kv in extra.split(",") if kv)
-    return ActorCritic(NetworkConfig(compute_dtype=dtype, conv_impl=base.removesuffix("-bf16"), **fields))
+    dtype = "bfloat16" if variant.endswith("-bf16") else "float32"
+    return ActorCritic(NetworkConfig(compute_dtype=dtype, conv_impl=variant.removesuffix("-bf16")))
 
 
 class _Patched:

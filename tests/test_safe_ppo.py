@@ -150,26 +150,22 @@ def _probe(net, params, obs):
 
 
 @pytest.mark.parametrize(
-    ("dsc", "impl", "vjps"),
+    ("dsc", "impl"),
     [
-        (True, "folded", ("autodiff", "autodiff")),
-        (True, "hybrid", ("autodiff", "autodiff")),
-        (True, "hybrid", ("gather", "gather")),
-        (True, "folded", ("autodiff", "gather")),
+        (True, "folded"),
+        (True, "hybrid"),
         # The standard-conv ablation's lowering is the folded one of conv1/conv2 above (kept
         # off the default run for CI time).
-        pytest.param(False, "folded", ("autodiff", "autodiff"), marks=pytest.mark.slow),
+        pytest.param(False, "folded", marks=pytest.mark.slow),
         # Without depthwise layers "hybrid" runs the same code as "folded".
-        pytest.param(False, "hybrid", ("autodiff", "autodiff"), marks=pytest.mark.slow),
+        pytest.param(False, "hybrid", marks=pytest.mark.slow),
     ],
 )
-def test_conv_lowerings_compute_the_same_function_with_the_same_params(dsc, impl, vjps):
-    """Every lowering (and the hand-written backwards, `depthwise_vjp` and `patch_vjp`) shares
-    one parameter tree and computes the same function and gradient."""
+def test_conv_lowerings_compute_the_same_function_with_the_same_params(dsc, impl):
+    """Every lowering shares one parameter tree and computes the same function and gradient."""
     from jaxnav.agents.networks import ActorCritic
 
-    shifted = ActorCritic(NetworkConfig(dsc=dsc, conv_impl="shifted"))
-    other = ActorCritic(NetworkConfig(dsc=dsc, conv_impl=impl, depthwise_vjp=vjps[0], patch_vjp=vjps[1]))
+    shifted, other = (ActorCritic(NetworkConfig(dsc=dsc, conv_impl=i)) for i in ("shifted", impl))
     obs = jax.random.uniform(jax.random.key(1), (16, 157))
     params = shifted.init(jax.random.key(0), obs)["params"]
     assert jax.tree.structure(params) == jax.tree.structure(other.init(jax.random.key(0), obs)["params"])
@@ -179,67 +175,6 @@ def test_conv_lowerings_compute_the_same_function_with_the_same_params(dsc, impl
     ga, gb = (jax.jit(jax.grad(lambda p, n=n: _probe(n, p, obs)))(params) for n in (shifted, other))
     for a, b in zip(jax.tree.leaves(ga), jax.tree.leaves(gb), strict=True):
         np.testing.assert_allclose(b, a, rtol=1e-4, atol=1e-5)
-
-
-@pytest.mark.parametrize(
-    ("grid", "kernel", "stride"),
-    [
-        ((9, 4), (5, 3), (1, 2)),  # dsc3
-        ((9, 2), (3, 3), (3, 2)),  # dsc4
-        ((18, 4), (5, 3), (2, 1)),
-        ((7, 3), (3, 3), (2, 2)),  # odd azimuth: the wrap-around lands between strides
-    ],
-)
-def test_gathered_depthwise_conv_has_the_shifted_convs_function_and_gradient(grid, kernel, stride):
-    """`depthwise_gathered`'s hand-written backward equals jax's gradient of the shifted form
-    (circular azimuth, zero-padded elevation) for x, taps and bias; its bfloat16 output is the
-    shifted form's, bit for bit."""
-    from jaxnav.agents.networks import _shifted, depthwise_gathered
-
-    def shifted(x, w, b):
-        return sum(v * w[t] for t, v in enumerate(_shifted(x, kernel, stride))) + b.astype(x.dtype)
-
-    def gathered(x, w, b):
-        return depthwise_gathered(x, w, b, kernel, stride)
-
-    kx, kw, kb, kg = jax.random.split(jax.random.key(0), 4)
-    x = jax.random.normal(kx, (3, *grid, 8))
-    w = jax.random.normal(kw, (kernel[0] * kernel[1], 8))
-    b = jax.random.normal(kb, (8,))
-    y = shifted(x, w, b)
-    np.testing.assert_allclose(gathered(x, w, b), y, rtol=1e-6, atol=1e-6)
-    ct = jax.random.normal(kg, y.shape)
-    want = jax.grad(lambda *a: jnp.sum(shifted(*a) * ct), argnums=(0, 1, 2))(x, w, b)
-    got = jax.grad(lambda *a: jnp.sum(gathered(*a) * ct), argnums=(0, 1, 2))(x, w, b)
-    for name, g, r in zip(("x", "taps", "bias"), got, want, strict=True):
-        assert g.shape == r.shape and g.dtype == r.dtype, name
-        np.testing.assert_allclose(g, r, rtol=1e-5, atol=1e-5, err_msg=name)
-    bf = (x.astype(jnp.bfloat16), w.astype(jnp.bfloat16), b)
-    np.testing.assert_array_equal(jax.jit(gathered)(*bf), jax.jit(shifted)(*bf))
-
-
-@pytest.mark.parametrize(("h", "kh", "sh"), [(36, 5, 2), (18, 5, 2), (9, 3, 3), (7, 3, 2)])
-def test_gathered_patches_have_the_padded_patches_values_and_gradient(h, kh, sh):
-    from jaxnav.agents.networks import _az_patches, az_patches_gathered
-
-    x = jax.random.normal(jax.random.key(0), (3, h, 6))
-    want = _az_patches(x, kh, sh)
-    np.testing.assert_array_equal(az_patches_gathered(x, kh, sh), want)
-    ct = jax.random.normal(jax.random.key(1), want.shape)
-    g_want = jax.grad(lambda x: jnp.sum(_az_patches(x, kh, sh) * ct))(x)
-    g_got = jax.grad(lambda x: jnp.sum(az_patches_gathered(x, kh, sh) * ct))(x)
-    np.testing.assert_allclose(g_got, g_want, rtol=1e-6, atol=1e-6)
-
-
-def test_hand_written_backwards_need_the_convs_they_differentiate():
-    from jaxnav.configlib import ConfigError
-
-    with pytest.raises(ConfigError, match=r"depthwise_vjp='gather' needs .* not 'folded'"):
-        NetworkConfig(conv_impl="folded", depthwise_vjp="gather")
-    with pytest.raises(ConfigError, match=r"patch_vjp='gather' needs .* not 'shifted'"):
-        NetworkConfig(conv_impl="shifted", patch_vjp="gather")
-    cfg = NetworkConfig(conv_impl="hybrid", depthwise_vjp="gather", patch_vjp="gather")
-    assert (cfg.depthwise_vjp, cfg.patch_vjp) == ("gather", "gather")
 
 
 def test_encoder_dense_is_flax_dense_with_the_same_params():

@@ -34,7 +34,7 @@ import numpy as np
 from jax import lax
 
 from jaxnav.agents.distributions import Beta
-from jaxnav.configlib import ConfigError, param, validate
+from jaxnav.configlib import param, validate
 
 
 @dataclasses.dataclass(frozen=True)
@@ -58,14 +58,6 @@ class NetworkConfig:
     # "hybrid" (folded standard convs, shifted depthwise ones: no [B, 9, 1280] patch tensor).
     # Variants measured slower on a GPU and removed are recorded in benchmarks/RESULTS.md.
     conv_impl: str = param("folded", choices=("shifted", "folded", "hybrid"))
-    # How the shifted depthwise convs (`shifted`, `hybrid`) are differentiated: by jax
-    # ("autodiff": the transposes of the padded, strided views) or by a hand-written backward
-    # ("gather": every input gradient and view read by static slices, no padded copy, and the
-    # tap and bias gradients in one reduction). Same parameters and function.
-    depthwise_vjp: str = param("autodiff", choices=("autodiff", "gather"))
-    # The same choice for the folded convs' azimuth patches (`folded`, `hybrid`): "gather" sums
-    # each input azimuth's gradient from the patch slots that read it, by static slices.
-    patch_vjp: str = param("autodiff", choices=("autodiff", "gather"))
     # "mlp" replaces the conv stack by two dense layers of about the same parameter count (the
     # LiDAR grid flattened): not the paper's network, but the like-for-like network for
     # comparing trainers with brax's MLP PPO (benchmarks/vs_brax.py).
@@ -79,16 +71,6 @@ class NetworkConfig:
 
     def __post_init__(self) -> None:
         validate(self)
-        if self.depthwise_vjp != "autodiff" and self.conv_impl == "folded":
-            raise ConfigError(
-                f"network.depthwise_vjp={self.depthwise_vjp!r} needs the shifted depthwise convs: "
-                f"conv_impl must be 'shifted' or 'hybrid', not {self.conv_impl!r}"
-            )
-        if self.patch_vjp != "autodiff" and self.conv_impl == "shifted":
-            raise ConfigError(
-                f"network.patch_vjp={self.patch_vjp!r} needs the folded convs: "
-                f"conv_impl must be 'folded' or 'hybrid', not {self.conv_impl!r}"
-            )
 
 
 # (kernel (az, el), stride (az, el)) per conv layer.
@@ -161,133 +143,11 @@ def _fold_kernel(kernel: jax.Array, kh: int, kw: int, sw: int, w_in: int, depthw
     return f.reshape(kh * w_in * f.shape[2], -1)
 
 
-def _folded(x: jax.Array, wf: jax.Array, kh: int, sh: int, cout: int, vjp: str = "autodiff") -> jax.Array:
+def _folded(x: jax.Array, wf: jax.Array, kh: int, sh: int, cout: int) -> jax.Array:
     """A folded conv of x [B, H, W, Cin]: its [B, Ho, kh * W * Cin] azimuth patches times the
     [kh * W * Cin, Wo * Cout] weight `wf` (`_fold_kernel`), as [B, Ho, Wo, Cout]."""
     b, h, w, c = x.shape
-    patches = (az_patches_gathered if vjp == "gather" else _az_patches)(x.reshape(b, h, w * c), kh, sh)
-    return (patches @ wf).reshape(b, -(-h // sh), -1, cout)
-
-
-def _patch_plan(h: int, kh: int, sh: int) -> list[tuple[int, ...]]:
-    """For each azimuth tap i, the (circular) input azimuth that each output azimuth reads."""
-    return [tuple((o * sh + i - kh // 2) % h for o in range(-(-h // sh))) for i in range(kh)]
-
-
-def _inverse(index: tuple[int, ...], n: int) -> tuple[int, ...]:
-    """For each of n inputs, the output that `index` sends it to, or -1 (an injective map)."""
-    inv = [-1] * n
-    for o, a in enumerate(index):
-        inv[a] = o
-    return tuple(inv)
-
-
-def az_patches_gathered(x: jax.Array, kh: int, sh: int) -> jax.Array:
-    """`_az_patches` (the same values) by static slices, whose backward sums, for each input
-    azimuth, the patch slots that read it, instead of transposing a padded, strided copy."""
-    return _gathered_patches(x, kh, sh, x.shape[1])
-
-
-@functools.partial(jax.custom_vjp, nondiff_argnums=(1, 2, 3))
-def _gathered_patches(x: jax.Array, kh: int, sh: int, h: int) -> jax.Array:
-    return jnp.concatenate([_take(x, idx, 1) for idx in _patch_plan(h, kh, sh)], axis=-1)
-
-
-def _gathered_patches_fwd(x, kh, sh, h):
-    return _gathered_patches(x, kh, sh, h), None
-
-
-def _gathered_patches_bwd(kh, sh, h, _, g):
-    slots = jnp.split(g, kh, axis=-1)
-    return (sum(_take(slot, _inverse(idx, h), 1) for slot, idx in zip(slots, _patch_plan(h, kh, sh), strict=True)),)
-
-
-_gathered_patches.defvjp(_gathered_patches_fwd, _gathered_patches_bwd)
-
-
-def _take(x: jax.Array, idx: tuple[int, ...], axis: int) -> jax.Array:
-    """x's entries at the static indices `idx` along `axis`, a zero where the index is -1, built
-    from strided slices (runs of equal steps) and zeros: no gather for XLA to lower."""
-    pieces, k = [], 0
-    while k < len(idx):
-        m = k
-        if idx[k] < 0:
-            while m + 1 < len(idx) and idx[m + 1] < 0:
-                m += 1
-            shape = list(x.shape)
-            shape[axis] = m - k + 1
-            pieces.append(jnp.zeros(shape, x.dtype))
-        else:
-            step = idx[k + 1] - idx[k] if k + 1 < len(idx) and idx[k + 1] > idx[k] else 1
-            while m + 1 < len(idx) and idx[m + 1] - idx[m] == step:
-                m += 1
-            pieces.append(lax.slice_in_dim(x, idx[k], idx[m] + 1, step, axis))
-        k = m + 1
-    return pieces[0] if len(pieces) == 1 else jnp.concatenate(pieces, axis)
-
-
-def _depthwise_plan(h: int, w: int, kernel: tuple[int, int], stride: tuple[int, int]):
-    """The static wiring of a depthwise conv on [H, W] (circular azimuth, zero-padded elevation):
-    for tap i the input azimuth of each output azimuth, and for (output elevation, tap j) the
-    input elevation or None."""
-    (kh, kw), (sh, sw) = kernel, stride
-    wo = -(-w // sw)
-    az = _patch_plan(h, kh, sh)
-    el = [[e if 0 <= (e := v * sw + j - kw // 2) < w else None for j in range(kw)] for v in range(wo)]
-    return az, el
-
-
-def _depthwise_views(x: jax.Array, az, el) -> list[jax.Array]:
-    """The kh * kw views [B, Ho, Wo, C] of x that the taps read (zeros where elevation pads)."""
-    kh, kw = len(az), len(el[0])
-    zero = jnp.zeros((x.shape[0], len(az[0]), x.shape[-1]), x.dtype)
-    return [
-        jnp.stack([zero if e is None else _take(x[:, :, e], az[i], 1) for e in (row[j] for row in el)], axis=2)
-        for i in range(kh)
-        for j in range(kw)
-    ]
-
-
-@functools.partial(jax.custom_vjp, nondiff_argnums=(3, 4))
-def depthwise_gathered(
-    x: jax.Array, w: jax.Array, b: jax.Array, kernel: tuple[int, int], stride: tuple[int, int]
-) -> jax.Array:
-    """Depthwise conv of x [B, H, W, C] with taps w [kh * kw, C] plus bias b [C], the function of
-    the shifted form, with a backward that reads by static slices (see `_depthwise_bwd`)."""
-    return _depthwise_fwd(x, w, b, kernel, stride)[0]
-
-
-def _depthwise_fwd(x, w, b, kernel, stride):
-    # The primal is the shifted form's (the same bits); only the backward is gathered.
-    y = sum(v * w[t] for t, v in enumerate(_shifted(x, kernel, stride)))
-    return _plus(y, b), (x, w, b)
-
-
-def _depthwise_bwd(kernel, stride, res, g):
-    """Input gradient as a sum of the output gradient's slices per input elevation (each input
-    azimuth reads the one output azimuth a tap sent it, by static index); tap and bias gradients
-    as one float32 sum over the batch of [views..., ones] x g, [kh * kw + 1, C] wide."""
-    x, w, b = res
-    az, el = _depthwise_plan(x.shape[1], x.shape[2], kernel, stride)
-    kh, kw = len(az), len(el[0])
-    g = g.astype(x.dtype)
-    cols = []
-    for e in range(x.shape[2]):
-        terms = []
-        for i in range(kh):
-            inverse = _inverse(az[i], x.shape[1])
-            for j in range(kw):
-                for v, row in enumerate(el):
-                    if row[j] == e:
-                        terms.append(_take(g[:, :, v], inverse, 1) * w[i * kw + j])
-        cols.append(sum(terms) if terms else jnp.zeros_like(x[:, :, e]))
-    dx = jnp.stack(cols, axis=2)
-    stacked = jnp.stack([*_depthwise_views(x, az, el), jnp.ones_like(g)], axis=-2)
-    sums = jnp.sum(stacked.astype(jnp.float32) * g[..., None, :].astype(jnp.float32), axis=(0, 1, 2))
-    return dx, sums[:-1].astype(w.dtype), sums[-1].astype(b.dtype)
-
-
-depthwise_gathered.defvjp(_depthwise_fwd, _depthwise_bwd)
+    return (_az_patches(x.reshape(b, h, w * c), kh, sh) @ wf).reshape(b, -(-h // sh), -1, cout)
 
 
 class Conv(nn.Module):
@@ -298,7 +158,6 @@ class Conv(nn.Module):
     stride: tuple[int, int]
     dtype: jnp.dtype = jnp.float32
     lowering: str = "shifted"  # or "folded"
-    vjp: str = "autodiff"  # the folded patches' backward: or "gather" (`az_patches_gathered`)
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
@@ -311,7 +170,7 @@ class Conv(nn.Module):
             y = jnp.concatenate(_shifted(x, self.kernel, self.stride), axis=-1) @ kernel.astype(self.dtype)
         else:
             wf = _fold_kernel(kernel, kh, kw, sw, w, depthwise=False).astype(self.dtype)
-            y = _folded(x, wf, kh, sh, self.features, self.vjp)
+            y = _folded(x, wf, kh, sh, self.features)
         return _plus(y, bias)
 
 
@@ -322,8 +181,6 @@ class DepthwiseConv(nn.Module):
     stride: tuple[int, int]
     dtype: jnp.dtype = jnp.float32
     folded: bool = False
-    vjp: str = "autodiff"  # or "gather" (`depthwise_gathered`)
-    patch_vjp: str = "autodiff"  # folded: as `Conv.vjp`
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
@@ -334,9 +191,7 @@ class DepthwiseConv(nn.Module):
         b = self.param("bias", nn.initializers.zeros, (c,))
         x = x.astype(self.dtype)
         if self.folded:
-            y = _folded(x, _fold_kernel(w, kh, kw, sw, wd, depthwise=True), kh, sh, c, self.patch_vjp)
-        elif self.vjp == "gather":
-            return depthwise_gathered(x, w, b, self.kernel, self.stride)
+            y = _folded(x, _fold_kernel(w, kh, kw, sw, wd, depthwise=True), kh, sh, c)
         else:
             y = sum(v * w[t] for t, v in enumerate(_shifted(x, self.kernel, self.stride)))
         return _plus(y, b)
@@ -381,18 +236,10 @@ class LidarEncoder(nn.Module):
         folded_dw = self.cfg.conv_impl == "folded"
         for i, ((kernel, stride), ch) in enumerate(zip(CONV_LAYOUT, self.cfg.conv_channels, strict=True)):
             if i >= 2 and self.cfg.dsc:
-                x = DepthwiseConv(
-                    kernel,
-                    stride,
-                    dt,
-                    folded_dw,
-                    self.cfg.depthwise_vjp,
-                    self.cfg.patch_vjp,
-                    name=f"dsc{i + 1}_depthwise",
-                )(x)
+                x = DepthwiseConv(kernel, stride, dtype=dt, folded=folded_dw, name=f"dsc{i + 1}_depthwise")(x)
                 x = Dense(ch, dtype=dt, name=f"dsc{i + 1}_pointwise")(x)
             else:
-                x = Conv(ch, kernel, stride, dt, lowering, self.cfg.patch_vjp, name=f"conv{i + 1}")(x)
+                x = Conv(ch, kernel, stride, dtype=dt, lowering=lowering, name=f"conv{i + 1}")(x)
             x = act(x)
         return x.reshape(*x.shape[:-3], -1)
 

@@ -7,10 +7,8 @@ over minibatches of --batch), median of --reps timed calls after a warm-up, comp
 Variants: `shifted` (jaxnav's convs as shifted slices + matmul, f32), `shifted-bf16` (the same
 in bfloat16), `folded` / `folded-bf16` (elevation folded into channels, each layer one matmul
 over azimuth patches with a kernel-built structured weight), `hybrid` / `hybrid-bf16` (folded
-standard convs, shifted depthwise convs), `xla` / `xla-bf16` (standard convs as XLA
-convolutions, cuDNN's on a GPU, depthwise shifted), `flax-conv` (flax nn.Conv with
-feature_group_count for the depthwise layers), `mlp` (an MLP of about the same parameter count:
-the ceiling).
+standard convs, shifted depthwise convs), `flax-conv` (flax nn.Conv with feature_group_count for
+the depthwise layers), `mlp` (an MLP of about the same parameter count: the ceiling).
 """
 
 from __future__ import annotations
@@ -100,8 +98,6 @@ def main() -> None:
         "folded-bf16",
         "hybrid",
         "hybrid-bf16",
-        "xla",
-        "xla-bf16",
         "flax-conv",
         "mlp",
     ]

@@ -154,14 +154,11 @@ def _probe(net, params, obs):
     [
         (True, "folded"),
         (True, "hybrid"),
-        (True, "xla"),
         # The standard-conv ablation's lowering is the folded one of conv1/conv2 above (kept
         # off the default run for CI time).
         pytest.param(False, "folded", marks=pytest.mark.slow),
         # Without depthwise layers "hybrid" runs the same code as "folded".
         pytest.param(False, "hybrid", marks=pytest.mark.slow),
-        # Strides on both axes and an odd azimuth count (conv4: 9 -> 3) through XLA's conv.
-        pytest.param(False, "xla", marks=pytest.mark.slow),
     ],
 )
 def test_conv_lowerings_compute_the_same_function_with_the_same_params(dsc, impl):

@@ -55,11 +55,9 @@ class NetworkConfig:
     # Same parameters, same function, three lowerings: "shifted" (im2col over both axes,
     # depthwise as shifted multiply-adds), "folded" (elevation folded into channels: every layer
     # is one matmul over azimuth patches with a structured weight built from the kernel) and
-    # "hybrid" (folded standard convs, shifted depthwise ones: no [B, 9, 1280] patch tensor);
-    # "xla" runs the standard convs as XLA convolutions (cuDNN's on a GPU) on the circularly
-    # padded input, the depthwise ones shifted.
+    # "hybrid" (folded standard convs, shifted depthwise ones: no [B, 9, 1280] patch tensor).
     # Variants measured slower on a GPU and removed are recorded in benchmarks/RESULTS.md.
-    conv_impl: str = param("folded", choices=("shifted", "folded", "hybrid", "xla"))
+    conv_impl: str = param("folded", choices=("shifted", "folded", "hybrid"))
     # "mlp" replaces the conv stack by two dense layers of about the same parameter count (the
     # LiDAR grid flattened): not the paper's network, but the like-for-like network for
     # comparing trainers with brax's MLP PPO (benchmarks/vs_brax.py).
@@ -153,14 +151,13 @@ def _folded(x: jax.Array, wf: jax.Array, kh: int, sh: int, cout: int) -> jax.Arr
 
 
 class Conv(nn.Module):
-    """Standard 2-D conv as one matmul over gathered patches (shifted or folded), or as an XLA
-    convolution of the circularly padded input ("xla")."""
+    """Standard 2-D conv as one matmul over gathered patches (shifted or folded)."""
 
     features: int
     kernel: tuple[int, int]
     stride: tuple[int, int]
     dtype: jnp.dtype = jnp.float32
-    lowering: str = "shifted"  # or "folded", "xla"
+    lowering: str = "shifted"  # or "folded"
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
@@ -171,16 +168,6 @@ class Conv(nn.Module):
         x = x.astype(self.dtype)
         if self.lowering == "shifted":
             y = jnp.concatenate(_shifted(x, self.kernel, self.stride), axis=-1) @ kernel.astype(self.dtype)
-        elif self.lowering == "xla":
-            # The kernel's rows are tap-major (i, j, c): as HWIO it is [kh, kw, Cin, Cout].
-            hwio = kernel.reshape(kh, kw, c, self.features).astype(self.dtype)
-            y = lax.conv_general_dilated(
-                _circular_pad(x, kh // 2, 1),
-                hwio,
-                window_strides=(sh, sw),
-                padding=((0, 0), (kw // 2, kw // 2)),  # azimuth already wrapped; elevation zero
-                dimension_numbers=("NHWC", "HWIO", "NHWC"),
-            )
         else:
             wf = _fold_kernel(kernel, kh, kw, sw, w, depthwise=False).astype(self.dtype)
             y = _folded(x, wf, kh, sh, self.features)

@@ -8,8 +8,7 @@ Variants: `shifted` (jaxnav's convs as shifted slices + matmul, f32), `shifted-b
 in bfloat16), `folded` / `folded-bf16` (elevation folded into channels, each layer one matmul
 over azimuth patches with a kernel-built structured weight), `hybrid` / `hybrid-bf16` (folded
 standard convs, shifted depthwise convs), `flax-conv` (flax nn.Conv with feature_group_count for
-the depthwise layers), `mlp` (an MLP of about the same parameter count: the ceiling). A `+rows`
-suffix adds the convs' biases row-wise (`NetworkConfig.bias_rows`): `hybrid-bf16+rows`.
+the depthwise layers), `mlp` (an MLP of about the same parameter count: the ceiling).
 """
 
 from __future__ import annotations
@@ -70,9 +69,8 @@ def make(variant: str):
         networks.LidarEncoder = FlaxConvEncoder  # ActorCritic looks the encoder up at call time
         net = ActorCritic(NetworkConfig())
         return _Patched(net, original)
-    base, rows = variant.removesuffix("+rows"), variant.endswith("+rows")  # e.g. hybrid-bf16+rows
-    dtype = "bfloat16" if base.endswith("-bf16") else "float32"
-    return ActorCritic(NetworkConfig(compute_dtype=dtype, conv_impl=base.removesuffix("-bf16"), bias_rows=rows))
+    dtype = "bfloat16" if variant.endswith("-bf16") else "float32"
+    return ActorCritic(NetworkConfig(compute_dtype=dtype, conv_impl=variant.removesuffix("-bf16")))
 
 
 class _Patched:

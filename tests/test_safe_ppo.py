@@ -154,7 +154,6 @@ def _probe(net, params, obs):
     [
         (True, "folded"),
         (True, "hybrid"),
-        (True, "hybrid:bias_rows"),
         # The standard-conv ablation's lowering is the folded one of conv1/conv2 above (kept
         # off the default run for CI time).
         pytest.param(False, "folded", marks=pytest.mark.slow),
@@ -163,13 +162,10 @@ def _probe(net, params, obs):
     ],
 )
 def test_conv_lowerings_compute_the_same_function_with_the_same_params(dsc, impl):
-    """Every lowering (and the row-wise bias add, `bias_rows`) shares one parameter tree and
-    computes the same function and gradient."""
+    """Every lowering shares one parameter tree and computes the same function and gradient."""
     from jaxnav.agents.networks import ActorCritic
 
-    impl, _, flag = impl.partition(":")
-    shifted = ActorCritic(NetworkConfig(dsc=dsc, conv_impl="shifted"))
-    other = ActorCritic(NetworkConfig(dsc=dsc, conv_impl=impl, **({flag: True} if flag else {})))
+    shifted, other = (ActorCritic(NetworkConfig(dsc=dsc, conv_impl=i)) for i in ("shifted", impl))
     obs = jax.random.uniform(jax.random.key(1), (16, 157))
     params = shifted.init(jax.random.key(0), obs)["params"]
     assert jax.tree.structure(params) == jax.tree.structure(other.init(jax.random.key(0), obs)["params"])

@@ -58,10 +58,6 @@ class NetworkConfig:
     # "hybrid" (folded standard convs, shifted depthwise ones: no [B, 9, 1280] patch tensor).
     # Variants measured slower on a GPU and removed are recorded in benchmarks/RESULTS.md.
     conv_impl: str = param("folded", choices=("shifted", "folded", "hybrid"))
-    # Add the convs' biases to [..., W * C] rows (the bias tiled over elevation) instead of
-    # [..., W, C]: the same values; the bias gradient becomes a sum over W * C wide rows, and
-    # the tiling's transpose sums the W partial sums.
-    bias_rows: bool = param(False)
     # "mlp" replaces the conv stack by two dense layers of about the same parameter count (the
     # LiDAR grid flattened): not the paper's network, but the like-for-like network for
     # comparing trainers with brax's MLP PPO (benchmarks/vs_brax.py).
@@ -82,13 +78,9 @@ CONV_LAYOUT = (((5, 3), (2, 1)), ((5, 3), (2, 1)), ((5, 3), (1, 2)), ((3, 3), (3
 ACTIVATIONS: dict[str, Callable] = {"elu": nn.elu, "relu": nn.relu, "tanh": nn.tanh, "silu": nn.silu}
 
 
-def _plus(y: jax.Array, bias: jax.Array, rows: bool = False) -> jax.Array:
-    """y + bias (over y's last axis, in y's dtype); with `rows`, on y [..., W, C] seen as
-    [..., W * C] with the bias tiled W times."""
-    if not rows:
-        return y + bias.astype(y.dtype)
-    flat = y.reshape(*y.shape[:-2], -1)
-    return (flat + jnp.tile(bias.astype(y.dtype), y.shape[-2])).reshape(y.shape)
+def _plus(y: jax.Array, bias: jax.Array) -> jax.Array:
+    """y + bias (over y's last axis, in y's dtype)."""
+    return y + bias.astype(y.dtype)
 
 
 def _circular_pad(x: jax.Array, p: int, axis: int) -> jax.Array:
@@ -166,7 +158,6 @@ class Conv(nn.Module):
     stride: tuple[int, int]
     dtype: jnp.dtype = jnp.float32
     lowering: str = "shifted"  # or "folded"
-    bias_rows: bool = False  # `NetworkConfig.bias_rows`
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
@@ -180,7 +171,7 @@ class Conv(nn.Module):
         else:
             wf = _fold_kernel(kernel, kh, kw, sw, w, depthwise=False).astype(self.dtype)
             y = _folded(x, wf, kh, sh, self.features)
-        return _plus(y, bias, self.bias_rows)
+        return _plus(y, bias)
 
 
 class DepthwiseConv(nn.Module):
@@ -190,7 +181,6 @@ class DepthwiseConv(nn.Module):
     stride: tuple[int, int]
     dtype: jnp.dtype = jnp.float32
     folded: bool = False
-    bias_rows: bool = False  # `NetworkConfig.bias_rows`
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
@@ -204,7 +194,7 @@ class DepthwiseConv(nn.Module):
             y = _folded(x, _fold_kernel(w, kh, kw, sw, wd, depthwise=True), kh, sh, c)
         else:
             y = sum(v * w[t] for t, v in enumerate(_shifted(x, self.kernel, self.stride)))
-        return _plus(y, b, self.bias_rows)
+        return _plus(y, b)
 
 
 class Dense(nn.Module):
@@ -246,10 +236,10 @@ class LidarEncoder(nn.Module):
         folded_dw = self.cfg.conv_impl == "folded"
         for i, ((kernel, stride), ch) in enumerate(zip(CONV_LAYOUT, self.cfg.conv_channels, strict=True)):
             if i >= 2 and self.cfg.dsc:
-                x = DepthwiseConv(kernel, stride, dt, folded_dw, self.cfg.bias_rows, name=f"dsc{i + 1}_depthwise")(x)
+                x = DepthwiseConv(kernel, stride, dtype=dt, folded=folded_dw, name=f"dsc{i + 1}_depthwise")(x)
                 x = Dense(ch, dtype=dt, name=f"dsc{i + 1}_pointwise")(x)
             else:
-                x = Conv(ch, kernel, stride, dt, lowering, self.cfg.bias_rows, name=f"conv{i + 1}")(x)
+                x = Conv(ch, kernel, stride, dtype=dt, lowering=lowering, name=f"conv{i + 1}")(x)
             x = act(x)
         return x.reshape(*x.shape[:-3], -1)
 

@@ -8,8 +8,7 @@ Variants: `shifted` (jaxnav's convs as shifted slices + matmul, f32), `shifted-b
 in bfloat16), `folded` / `folded-bf16` (elevation folded into channels, each layer one matmul
 over azimuth patches with a kernel-built structured weight), `hybrid` / `hybrid-bf16` (folded
 standard convs, shifted depthwise convs), `flax-conv` (flax nn.Conv with feature_group_count for
-the depthwise layers), `mlp` (an MLP of about the same parameter count: the ceiling). A `+taken`
-suffix takes the depthwise convs' views by slices (`NetworkConfig.depthwise_views`).
+the depthwise layers), `mlp` (an MLP of about the same parameter count: the ceiling).
 """
 
 from __future__ import annotations
@@ -70,10 +69,8 @@ def make(variant: str):
         networks.LidarEncoder = FlaxConvEncoder  # ActorCritic looks the encoder up at call time
         net = ActorCritic(NetworkConfig())
         return _Patched(net, original)
-    base, taken = variant.removesuffix("+taken"), variant.endswith("+taken")  # e.g. hybrid-bf16+taken
-    dtype = "bfloat16" if base.endswith("-bf16") else "float32"
-    views = "taken" if taken else "padded"
-    return ActorCritic(NetworkConfig(compute_dtype=dtype, conv_impl=base.removesuffix("-bf16"), depthwise_views=views))
+    dtype = "bfloat16" if variant.endswith("-bf16") else "float32"
+    return ActorCritic(NetworkConfig(compute_dtype=dtype, conv_impl=variant.removesuffix("-bf16")))
 
 
 class _Patched:

@@ -154,7 +154,6 @@ def _probe(net, params, obs):
     [
         (True, "folded"),
         (True, "hybrid"),
-        (True, "hybrid:depthwise_views=taken"),
         # The standard-conv ablation's lowering is the folded one of conv1/conv2 above (kept
         # off the default run for CI time).
         pytest.param(False, "folded", marks=pytest.mark.slow),
@@ -163,13 +162,10 @@ def _probe(net, params, obs):
     ],
 )
 def test_conv_lowerings_compute_the_same_function_with_the_same_params(dsc, impl):
-    """Every lowering (and the depthwise convs' views taken by slices) shares one parameter
-    tree and computes the same function and gradient."""
+    """Every lowering shares one parameter tree and computes the same function and gradient."""
     from jaxnav.agents.networks import ActorCritic
 
-    impl, _, field = impl.partition(":")  # e.g. hybrid:depthwise_views=taken
-    shifted = ActorCritic(NetworkConfig(dsc=dsc, conv_impl="shifted"))
-    other = ActorCritic(NetworkConfig(dsc=dsc, conv_impl=impl, **dict([field.split("=")] if field else [])))
+    shifted, other = (ActorCritic(NetworkConfig(dsc=dsc, conv_impl=i)) for i in ("shifted", impl))
     obs = jax.random.uniform(jax.random.key(1), (16, 157))
     params = shifted.init(jax.random.key(0), obs)["params"]
     assert jax.tree.structure(params) == jax.tree.structure(other.init(jax.random.key(0), obs)["params"])
@@ -179,22 +175,6 @@ def test_conv_lowerings_compute_the_same_function_with_the_same_params(dsc, impl
     ga, gb = (jax.jit(jax.grad(lambda p, n=n: _probe(n, p, obs)))(params) for n in (shifted, other))
     for a, b in zip(jax.tree.leaves(ga), jax.tree.leaves(gb), strict=True):
         np.testing.assert_allclose(b, a, rtol=1e-4, atol=1e-5)
-
-
-@pytest.mark.parametrize(
-    ("grid", "kernel", "stride"),
-    [((9, 4), (5, 3), (1, 2)), ((9, 2), (3, 3), (3, 2)), ((36, 4), (5, 3), (2, 1)), ((7, 3), (3, 3), (2, 2))],
-)
-def test_taken_views_are_the_padded_views(grid, kernel, stride):
-    """Each depthwise tap's view taken by slices equals the slice of the padded copy, bit for bit
-    (dsc3, dsc4, conv1's grid, and an odd azimuth whose wrap-around falls between strides)."""
-    from jaxnav.agents.networks import _shifted, _taken
-
-    x = jax.random.normal(jax.random.key(0), (2, *grid, 3))
-    padded, taken = _shifted(x, kernel, stride), _taken(x, kernel, stride)
-    assert len(taken) == len(padded) == kernel[0] * kernel[1]
-    for a, b in zip(taken, padded, strict=True):
-        np.testing.assert_array_equal(a, b)
 
 
 def test_encoder_dense_is_flax_dense_with_the_same_params():

@@ -58,10 +58,6 @@ class NetworkConfig:
     # "hybrid" (folded standard convs, shifted depthwise ones: no [B, 9, 1280] patch tensor).
     # Variants measured slower on a GPU and removed are recorded in benchmarks/RESULTS.md.
     conv_impl: str = param("folded", choices=("shifted", "folded", "hybrid"))
-    # How the shifted depthwise convs read their taps' views: slices of one padded copy
-    # ("padded") or each view built from slices of the unpadded input ("taken": no padded tensor
-    # for XLA to materialise; the same values).
-    depthwise_views: str = param("padded", choices=("padded", "taken"))
     # "mlp" replaces the conv stack by two dense layers of about the same parameter count (the
     # LiDAR grid flattened): not the paper's network, but the like-for-like network for
     # comparing trainers with brax's MLP PPO (benchmarks/vs_brax.py).
@@ -109,37 +105,6 @@ def _shifted(x: jax.Array, kernel: tuple[int, int], stride: tuple[int, int]) -> 
     x = _circular_pad(x, kh // 2, 1)
     x = jnp.pad(x, ((0, 0), (0, 0), (pw, pw), (0, 0)))  # zero-padded elevation
     return [_strided(_strided(x, i, ho, sh, 1), j, wo, sw, 2) for i in range(kh) for j in range(kw)]
-
-
-def _take(x: jax.Array, idx: tuple[int, ...], axis: int) -> jax.Array:
-    """x's entries at the static indices `idx` along `axis`, zero where an index is -1, built
-    from strided slices (runs of equal steps) and zeros: no gather for XLA to lower."""
-    pieces, k = [], 0
-    while k < len(idx):
-        m = k
-        if idx[k] < 0:
-            while m + 1 < len(idx) and idx[m + 1] < 0:
-                m += 1
-            shape = list(x.shape)
-            shape[axis] = m - k + 1
-            pieces.append(jnp.zeros(shape, x.dtype))
-        else:
-            step = idx[k + 1] - idx[k] if k + 1 < len(idx) and idx[k + 1] > idx[k] else 1
-            while m + 1 < len(idx) and idx[m + 1] - idx[m] == step:
-                m += 1
-            pieces.append(lax.slice_in_dim(x, idx[k], idx[m] + 1, step, axis))
-        k = m + 1
-    return pieces[0] if len(pieces) == 1 else jnp.concatenate(pieces, axis)
-
-
-def _taken(x: jax.Array, kernel: tuple[int, int], stride: tuple[int, int]) -> list[jax.Array]:
-    """`_shifted`'s views (the same values) each taken from x by slices: azimuth wrapped,
-    elevation zero outside the grid."""
-    (kh, kw), (sh, sw) = kernel, stride
-    h, w = x.shape[1], x.shape[2]
-    az = [tuple((o * sh + i - kh // 2) % h for o in range(-(-h // sh))) for i in range(kh)]
-    el = [tuple(e if 0 <= (e := v * sw + j - kw // 2) < w else -1 for v in range(-(-w // sw))) for j in range(kw)]
-    return [_take(_take(x, az[i], 1), el[j], 2) for i in range(kh) for j in range(kw)]
 
 
 def _selector(w_in: int, kw: int, sw: int) -> np.ndarray:
@@ -216,7 +181,6 @@ class DepthwiseConv(nn.Module):
     stride: tuple[int, int]
     dtype: jnp.dtype = jnp.float32
     folded: bool = False
-    views: str = "padded"  # `NetworkConfig.depthwise_views`
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
@@ -229,8 +193,7 @@ class DepthwiseConv(nn.Module):
         if self.folded:
             y = _folded(x, _fold_kernel(w, kh, kw, sw, wd, depthwise=True), kh, sh, c)
         else:
-            views = (_taken if self.views == "taken" else _shifted)(x, self.kernel, self.stride)
-            y = sum(v * w[t] for t, v in enumerate(views))
+            y = sum(v * w[t] for t, v in enumerate(_shifted(x, self.kernel, self.stride)))
         return _plus(y, b)
 
 
@@ -273,9 +236,7 @@ class LidarEncoder(nn.Module):
         folded_dw = self.cfg.conv_impl == "folded"
         for i, ((kernel, stride), ch) in enumerate(zip(CONV_LAYOUT, self.cfg.conv_channels, strict=True)):
             if i >= 2 and self.cfg.dsc:
-                x = DepthwiseConv(
-                    kernel, stride, dt, folded_dw, self.cfg.depthwise_views, name=f"dsc{i + 1}_depthwise"
-                )(x)
+                x = DepthwiseConv(kernel, stride, dtype=dt, folded=folded_dw, name=f"dsc{i + 1}_depthwise")(x)
                 x = Dense(ch, dtype=dt, name=f"dsc{i + 1}_pointwise")(x)
             else:
                 x = Conv(ch, kernel, stride, dtype=dt, lowering=lowering, name=f"conv{i + 1}")(x)

@@ -3,11 +3,11 @@
 # cut-short call still returns the A/Bs: a candidate override against the paper config. Session 36
 # (one H200) split an iteration kernel by kernel: the update's network was 57% of the kernel time,
 # the encoder's sums over the batch in the backward 26% (conv1 + conv2's bias sums 28 of 193 ms).
-# The network candidates this script A/B'd since were all slower and have been removed
-# (benchmarks/RESULTS.md, sessions 37-61). NAME names the candidate and CAND is its override (both
-# required, e.g. NAME=folded CAND=network.conv_impl=folded; CAND may hold several overrides,
-# space-separated); VARIANTS, if set, are
-# benchmarks.network_variants variants to time for part 1 (e.g. "hybrid-bf16 folded-bf16"):
+# The network candidates this script A/B'd since were all slower or no faster and have been
+# removed (benchmarks/RESULTS.md, sessions 37-61). NAME names the candidate and CAND its
+# overrides, space-separated (both required, e.g. NAME=folded CAND=network.conv_impl=folded);
+# VARIANTS, if set, are benchmarks.network_variants variants to time for part 1 (e.g.
+# "hybrid-bf16 folded-bf16"):
 # 1. (with VARIANTS) the update alone of those variants (~50 s);
 # 2. training throughput of the paper config in fresh processes on one card, alternating:
 #    default, candidate, default, candidate (two fresh runs of one setting spread up to 3.6%);

@@ -8,7 +8,7 @@
 # overrides, space-separated (both required, e.g. NAME=folded CAND=network.conv_impl=folded);
 # VARIANTS, if set, are benchmarks.network_variants variants to time for part 1 (e.g.
 # "hybrid-bf16 folded-bf16"):
-# 1. (with VARIANTS) the update alone of those variants (~50 s);
+# 1. (with VARIANTS) the update alone of those variants (~25 s each; a timeout of 40 + 25 per variant);
 # 2. training throughput of the paper config in fresh processes on one card, alternating:
 #    default, candidate, default, candidate (two fresh runs of one setting spread up to 3.6%);
 # 3. the kernel profile with the candidate and XLA's command buffers off (inside a CUDA graph
@@ -30,7 +30,9 @@ git log --oneline -1
 t=$(date +%s)
 say() { echo "[profile] $1 after $(( $(date +%s) - t )) s"; }
 if [ -n "$VARIANTS" ]; then
-  timeout 90 python -m benchmarks.network_variants --variants $VARIANTS --json "$OUT/update_$NAME.json"
+  # About 25 s per variant (compiles included) after 10 s of start-up.
+  nv=$(wc -w <<< "$VARIANTS")
+  timeout $(( 40 + 25 * nv )) python -m benchmarks.network_variants --variants $VARIANTS --json "$OUT/update_$NAME.json"
   say "update alone done"
 fi
 # The second run of each setting loads its executable from the persistent cache (compile time is

@@ -7,7 +7,9 @@ over minibatches of --batch), median of --reps timed calls after a warm-up, comp
 Variants: `shifted` (jaxnav's convs as shifted slices + matmul, f32), `shifted-bf16` (the same
 in bfloat16), `folded` / `folded-bf16` (elevation folded into channels, each layer one matmul
 over azimuth patches with a kernel-built structured weight), `hybrid` / `hybrid-bf16` (folded
-standard convs, shifted depthwise convs), `flax-conv` (flax nn.Conv with feature_group_count for
+standard convs, shifted depthwise convs), `bmm` / `bmm_cm` (+ `-bf16`: folded standard convs,
+each depthwise conv a batched matmul per channel; `bmm_cm` holds the separable layers
+channel-major), `flax-conv` (flax nn.Conv with feature_group_count for
 the depthwise layers), `mlp` (an MLP of about the same parameter count: the ceiling).
 """
 

@@ -179,6 +179,7 @@ def _probe(net, params, obs):
         (True, "folded"),
         (True, "hybrid"),
         (True, "bmm"),
+        (True, "bmm_cm"),
         # The standard-conv ablation's lowering is the folded one of conv1/conv2 above (kept
         # off the default run for CI time).
         pytest.param(False, "folded", marks=pytest.mark.slow),
@@ -200,6 +201,10 @@ def test_conv_lowerings_compute_the_same_function_with_the_same_params(dsc, impl
     ga, gb = (jax.jit(jax.grad(lambda p, n=n: _probe(n, p, obs)))(params) for n in (shifted, other))
     for a, b in zip(jax.tree.leaves(ga), jax.tree.leaves(gb), strict=True):
         np.testing.assert_allclose(b, a, rtol=1e-4, atol=1e-5)
+    # Leading batch axes (brax's [batch, unroll, obs]) are carried through.
+    _, v, _ = other.apply({"params": params}, obs)
+    _, v2, _ = other.apply({"params": params}, obs.reshape(2, 8, 157))
+    np.testing.assert_allclose(v2.reshape(-1), v, rtol=1e-5, atol=1e-6)
 
 
 def test_encoder_dense_is_flax_dense_with_the_same_params():

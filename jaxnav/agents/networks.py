@@ -60,7 +60,9 @@ class NetworkConfig:
     # "bmm" (a GPU candidate): folded standard convs, each depthwise conv one matmul per channel
     # over the flattened grid ([B, H*W] x [H*W, Ho*Wo], the matrix built from the taps), batched
     # over channels, so the tap gradients are one batched GEMM, not reductions over the batch.
-    conv_impl: str = param("folded", choices=("shifted", "folded", "hybrid", "bmm"))
+    # "bmm_cm" (a GPU candidate): "bmm" with the separable layers' activations held channel-major
+    # ([C, B, H, W]), the batched GEMMs' native layout, transposed once in and once out.
+    conv_impl: str = param("folded", choices=("shifted", "folded", "hybrid", "bmm", "bmm_cm"))
     # "mlp" replaces the conv stack by two dense layers of about the same parameter count (the
     # LiDAR grid flattened): not the paper's network, but the like-for-like network for
     # comparing trainers with brax's MLP PPO (benchmarks/vs_brax.py).
@@ -81,8 +83,10 @@ CONV_LAYOUT = (((5, 3), (2, 1)), ((5, 3), (2, 1)), ((5, 3), (1, 2)), ((3, 3), (3
 ACTIVATIONS: dict[str, Callable] = {"elu": nn.elu, "relu": nn.relu, "tanh": nn.tanh, "silu": nn.silu}
 
 
-def _plus(y: jax.Array, bias: jax.Array) -> jax.Array:
-    """y + bias (over y's last axis, in y's dtype)."""
+def _plus(y: jax.Array, bias: jax.Array, channels_first: bool = False) -> jax.Array:
+    """y + bias (over y's last axis, or its first with `channels_first`, in y's dtype)."""
+    if channels_first:
+        bias = bias.reshape(-1, *(1,) * (y.ndim - 1))
     return y + bias.astype(y.dtype)
 
 
@@ -188,21 +192,31 @@ class Conv(nn.Module):
 
 
 class DepthwiseConv(nn.Module):
-    """Per-channel 2-D conv as a sum of shifted multiply-adds (or, folded, one matmul)."""
+    """Per-channel 2-D conv as a sum of shifted multiply-adds (or, folded, one matmul).
+
+    `channels_first`: x and the output are [C, B, H, W] (lowering "bmm" only)."""
 
     kernel: tuple[int, int]
     stride: tuple[int, int]
     dtype: jnp.dtype = jnp.float32
     lowering: str = "shifted"  # or "folded", "bmm"
+    channels_first: bool = False
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
         (kh, kw), (sh, sw) = self.kernel, self.stride
         taps = kh * kw
-        _, _, wd, c = x.shape
+        c, wd = (x.shape[0], x.shape[3]) if self.channels_first else (x.shape[3], x.shape[2])
         w = self.param("kernel", nn.initializers.normal(np.sqrt(1.0 / taps)), (taps, c)).astype(self.dtype)
         b = self.param("bias", nn.initializers.zeros, (c,))
         x = x.astype(self.dtype)
+        if self.channels_first:
+            if self.lowering != "bmm":
+                raise ValueError(f"channels_first needs lowering='bmm', not {self.lowering!r}")
+            _, n, h, _ = x.shape
+            m = jnp.einsum("tio,tc->cio", jnp.asarray(_tap_matrix(h, wd, self.kernel, self.stride), w.dtype), w)
+            y = jnp.einsum("cbi,cio->cbo", x.reshape(c, n, h * wd), m).reshape(c, n, -(-h // sh), -(-wd // sw))
+            return _plus(y, b, channels_first=True)
         if self.lowering == "folded":
             y = _folded(x, _fold_kernel(w, kh, kw, sw, wd, depthwise=True), kh, sh, c)
         elif self.lowering == "bmm":
@@ -216,17 +230,22 @@ class DepthwiseConv(nn.Module):
 
 class Dense(nn.Module):
     """`nn.Dense` (same parameters, names, initialisation and outputs), its bias added as the
-    convs add theirs: the encoder's program stays the one measured on a GPU."""
+    convs add theirs: the encoder's program stays the one measured on a GPU. With
+    `channels_first` the features are x's first axis, in and out (a 1x1 conv of [C, B, H, W])."""
 
     features: int
     dtype: jnp.dtype = jnp.float32
+    channels_first: bool = False
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
-        kernel = self.param("kernel", nn.initializers.lecun_normal(), (x.shape[-1], self.features))
+        axis = 0 if self.channels_first else x.ndim - 1
+        kernel = self.param("kernel", nn.initializers.lecun_normal(), (x.shape[axis], self.features))
         bias = self.param("bias", nn.initializers.zeros, (self.features,))
-        y = lax.dot_general(x.astype(self.dtype), kernel.astype(self.dtype), (((x.ndim - 1,), (0,)), ((), ())))
-        return _plus(y, bias)
+        x, kernel = x.astype(self.dtype), kernel.astype(self.dtype)
+        if self.channels_first:  # kernel first: dot_general puts the output features first
+            return _plus(lax.dot_general(kernel, x, (((0,), (0,)), ((), ()))), bias, channels_first=True)
+        return _plus(lax.dot_general(x, kernel, (((axis,), (0,)), ((), ()))), bias)
 
 
 class LidarEncoder(nn.Module):
@@ -248,19 +267,25 @@ class LidarEncoder(nn.Module):
         return nn.LayerNorm(name="embed_norm")(x.astype(jnp.float32))
 
     def _convs(self, x: jax.Array, act: Callable, dt: jnp.dtype) -> jax.Array:
-        # The standard convs' lowering: "hybrid" and "bmm" fold them; the depthwise ones are
+        # The standard convs' lowering: "hybrid" and "bmm(_cm)" fold them; the depthwise ones are
         # folded only by "folded", shifted by "hybrid".
         impl = self.cfg.conv_impl
         lowering = "shifted" if impl == "shifted" else "folded"
-        dw_lowering = {"hybrid": "shifted"}.get(impl, impl)
+        dw_lowering = {"hybrid": "shifted", "bmm_cm": "bmm"}.get(impl, impl)
+        cm = impl == "bmm_cm" and self.cfg.dsc  # channel-major separable layers
+        lead, x = x.shape[:-3], x.reshape(-1, *x.shape[-3:])
         for i, ((kernel, stride), ch) in enumerate(zip(CONV_LAYOUT, self.cfg.conv_channels, strict=True)):
             if i >= 2 and self.cfg.dsc:
-                x = DepthwiseConv(kernel, stride, dtype=dt, lowering=dw_lowering, name=f"dsc{i + 1}_depthwise")(x)
-                x = Dense(ch, dtype=dt, name=f"dsc{i + 1}_pointwise")(x)
+                if cm and i == 2:
+                    x = x.transpose(3, 0, 1, 2)  # [B, H, W, C] -> [C, B, H, W]
+                dw = DepthwiseConv(kernel, stride, dt, dw_lowering, channels_first=cm, name=f"dsc{i + 1}_depthwise")
+                x = Dense(ch, dtype=dt, channels_first=cm, name=f"dsc{i + 1}_pointwise")(dw(x))
             else:
                 x = Conv(ch, kernel, stride, dtype=dt, lowering=lowering, name=f"conv{i + 1}")(x)
             x = act(x)
-        return x.reshape(*x.shape[:-3], -1)
+        if cm:
+            x = x.transpose(1, 2, 3, 0)  # back to [B, H, W, C]: the embedding's input order
+        return x.reshape(*lead, -1)
 
 
 def shared_torso(cfg: NetworkConfig, obs: jax.Array, num_azimuth: int = 36, num_elevation: int = 4) -> jax.Array:

@@ -20,7 +20,7 @@ env:
   abnormal_penalty: 150.0     # raised with it, so that a climb is no cheaper escape than a crash
 network:
   dsc: true
-  conv_impl: hybrid
+  conv_impl: bmm_cm          # as in paper.yaml; init_from's base may hold another lowering
   compute_dtype: bfloat16
 ppo:
   num_envs: 8192

@@ -15,7 +15,9 @@ env:
   max_speed: 4.0
 network:
   dsc: true
-  conv_impl: hybrid         # 1.30x the env steps/s of folded float32 on one H200 (benchmarks/RESULTS.md)
+  # 1.21x the env steps/s of `hybrid` on one H200, same params and function (RESULTS.md, session
+  # 63); the shipped checkpoints were trained with `hybrid`, which fine-tunes as this.
+  conv_impl: bmm_cm
   compute_dtype: bfloat16   # encoder matmuls only; parameters, trunk and heads stay float32
 ppo:
   num_envs: 8192

@@ -392,11 +392,17 @@ def load_policy(
 def load_init_params(path: str | Path, cfg: config_lib.TrainConfig) -> Any:
     """The params of run / export / checkpoint `path` to start run `cfg` from (`init_from`).
 
-    The network and observation must match; everything else (env, PPO, curriculum) may differ.
+    The network and observation must match; everything else (env, PPO, curriculum) may differ,
+    and so may `network.conv_impl`: its lowerings share one parameter tree and compute the same
+    function, so a run trained with one fine-tunes with another.
     """
     src = load_policy(path)
-    mine = {"network": config_lib.to_dict(cfg)["network"], "observation_size": cfg.env.observation_size}
-    theirs = {"network": config_lib.to_dict(src.config)["network"], "observation_size": src.env_config.observation_size}
+
+    def network(c: config_lib.TrainConfig) -> dict:
+        return {k: v for k, v in config_lib.to_dict(c)["network"].items() if k != "conv_impl"}
+
+    mine = {"network": network(cfg), "observation_size": cfg.env.observation_size}
+    theirs = {"network": network(src.config), "observation_size": src.env_config.observation_size}
     diff = config_diff(mine, theirs)
     if diff:
         raise ConfigError(f"init_from={str(path)!r} holds another network: {diff} (this run != the checkpoint)")

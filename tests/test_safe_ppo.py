@@ -137,7 +137,7 @@ def test_brax_conv_networks_compute_jaxnav_torso_with_the_same_layers():
     on the [batch, unroll, obs] input brax's loss passes; the policy holds the same layers."""
     from benchmarks.vs_brax import conv_ppo_networks
 
-    cfg = NetworkConfig(conv_impl="hybrid")
+    cfg = NetworkConfig(conv_impl="bmm_cm")
     nets = conv_ppo_networks(cfg, None, (157,), 3)
     vparams = nets.value_network.init(jax.random.key(0))["params"]
     pparams = nets.policy_network.init(jax.random.key(1))["params"]

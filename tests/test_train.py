@@ -300,9 +300,9 @@ def test_init_from_starts_a_new_run_from_trained_params(tmp_path, one_chunk_run)
     # A near-zero learning rate: after one chunk the params are still the source's, while a
     # run without init_from starts from another seed's random init, far from them.
     tune = [*TINY, "seed=1", "ppo.learning_rate=1e-12", "env.num_obstacles=4", "ppo.lambda_init=0.3"]
-    train(
-        C.load("configs/smoke.yaml", [*tune, f"init_from={one_chunk_run}"]), tmp_path / "ft", quiet=True, max_chunks=1
-    )
+    # Another lowering of the same network (smoke.yaml's is `folded`) may fine-tune it.
+    ft_cfg = C.load("configs/smoke.yaml", [*tune, "network.conv_impl=bmm_cm", f"init_from={one_chunk_run}"])
+    train(ft_cfg, tmp_path / "ft", quiet=True, max_chunks=1)
     train(C.load("configs/smoke.yaml", tune), tmp_path / "scratch", quiet=True, max_chunks=1)
     ft, scratch = (checkpoint.load_policy(tmp_path / d) for d in ("ft", "scratch"))
     gap = lambda a, b: max(

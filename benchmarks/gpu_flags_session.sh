@@ -2,7 +2,7 @@
 # One GPU command (about 6-8 min), output into $OUT:
 # 1. (VS_BRAX=1) `benchmarks.vs_brax` with brax's MLPs and with jaxnav's own encoder in brax's
 #    networks (`--brax-networks mlp conv conv-policy`), one process;
-# 2. the paper encoder's update alone (`benchmarks.network_variants --variants hybrid-bf16`,
+# 2. the paper encoder's update alone (`benchmarks.network_variants --variants bmm_cm-bf16`,
 #    grad + Adam over 8 minibatches of 32,768) in one fresh process per XLA flag in FLAGS (one
 #    per line; a flag this jaxlib does not know, found by a tiny program, is skipped), with the
 #    defaults run first and last to show the card's drift. No persistent compilation cache.
@@ -21,7 +21,7 @@ FLAGS=${FLAGS:-"--xla_gpu_experimental_enable_fusion_block_level_rewriter=true
 --xla_gpu_triton_gemm_any=true
 --xla_gpu_enable_cublaslt=true
 --xla_gpu_experimental_enable_triton_heroless_priority_fusion=true"}
-NV="python -m benchmarks.network_variants --variants hybrid-bf16 $NV_ARGS"  # NV_ARGS: e.g. a small --batch on a CPU
+NV="python -m benchmarks.network_variants --variants bmm_cm-bf16 $NV_ARGS"  # NV_ARGS: e.g. a small --batch on a CPU
 timeout 60 $NV --json "$OUT/update_default_1.json"
 i=0
 while read -r flag; do

@@ -100,6 +100,8 @@ def main() -> None:
         "folded-bf16",
         "hybrid",
         "hybrid-bf16",
+        "bmm-bf16",
+        "bmm_cm-bf16",
         "flax-conv",
         "mlp",
     ]

@@ -3,7 +3,7 @@
     python -m benchmarks.vs_brax                                                # GPU
     python -m benchmarks.vs_brax --config configs/smoke.yaml --iterations 2     # CPU smoke
 
-The default config is the paper's (`configs/paper.yaml`: its bfloat16 `hybrid` encoder and flat
+The default config is the paper's (`configs/paper.yaml`: its bfloat16 `bmm_cm` encoder and flat
 Adam, the settings jaxnav trains with); `configs/ppo_dsc.yaml`, the Table I ablation row, keeps
 the float32 `folded` encoder and per-leaf Adam and so measures a slower jaxnav (session 36).
 Both run PPO without the cost term: `num_envs` envs, `unroll_length` steps per env per

@@ -7,10 +7,10 @@ over minibatches of --batch), median of --reps timed calls after a warm-up, comp
 Variants: `shifted` (jaxnav's convs as shifted slices + matmul, f32), `shifted-bf16` (the same
 in bfloat16), `folded` / `folded-bf16` (elevation folded into channels, each layer one matmul
 over azimuth patches with a kernel-built structured weight), `hybrid` / `hybrid-bf16` (folded
-standard convs, shifted depthwise convs), `bmm` / `bmm_cm` (+ `-bf16`: folded standard convs,
-each depthwise conv a batched matmul per channel; `bmm_cm` holds the separable layers
-channel-major), `flax-conv` (flax nn.Conv with feature_group_count for
-the depthwise layers), `mlp` (an MLP of about the same parameter count: the ceiling).
+standard convs, shifted depthwise convs), `bmm_cm` / `bmm_cm-bf16` (folded standard convs, the
+separable layers channel-major, each depthwise conv a batched matmul per channel), `flax-conv`
+(flax nn.Conv with feature_group_count for the depthwise layers), `mlp` (an MLP of about the same
+parameter count: the ceiling).
 """
 
 from __future__ import annotations
@@ -100,7 +100,6 @@ def main() -> None:
         "folded-bf16",
         "hybrid",
         "hybrid-bf16",
-        "bmm-bf16",
         "bmm_cm-bf16",
         "flax-conv",
         "mlp",

@@ -178,7 +178,6 @@ def _probe(net, params, obs):
     [
         (True, "folded"),
         (True, "hybrid"),
-        (True, "bmm"),
         (True, "bmm_cm"),
         # The standard-conv ablation's lowering is the folded one of conv1/conv2 above (kept
         # off the default run for CI time).

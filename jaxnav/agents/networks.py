@@ -57,12 +57,13 @@ class NetworkConfig:
     # is one matmul over azimuth patches with a structured weight built from the kernel) and
     # "hybrid" (folded standard convs, shifted depthwise ones: no [B, 9, 1280] patch tensor).
     # Variants measured slower on a GPU and removed are recorded in benchmarks/RESULTS.md.
-    # "bmm" (a GPU candidate): folded standard convs, each depthwise conv one matmul per channel
-    # over the flattened grid ([B, H*W] x [H*W, Ho*Wo], the matrix built from the taps), batched
-    # over channels, so the tap gradients are one batched GEMM, not reductions over the batch.
-    # "bmm_cm" (a GPU candidate): "bmm" with the separable layers' activations held channel-major
-    # ([C, B, H, W]), the batched GEMMs' native layout, transposed once in and once out.
-    conv_impl: str = param("folded", choices=("shifted", "folded", "hybrid", "bmm", "bmm_cm"))
+    # "bmm_cm" (configs/paper.yaml's): folded standard convs; the separable layers' activations
+    # held channel-major ([C, B, H, W]), each depthwise conv one matmul per channel over the
+    # flattened grid ([B, H*W] x [H*W, Ho*Wo], the matrix built from the taps), batched over
+    # channels, so the tap and bias gradients are a batched GEMM and minor-axis sums, not
+    # reductions over the batch. Transposed once in and once out (batch-first, the same
+    # matmuls ran 1.01x: XLA wrapped them in transposes; RESULTS.md, session 63).
+    conv_impl: str = param("folded", choices=("shifted", "folded", "hybrid", "bmm_cm"))
     # "mlp" replaces the conv stack by two dense layers of about the same parameter count (the
     # LiDAR grid flattened): not the paper's network, but the like-for-like network for
     # comparing trainers with brax's MLP PPO (benchmarks/vs_brax.py).
@@ -192,37 +193,31 @@ class Conv(nn.Module):
 
 
 class DepthwiseConv(nn.Module):
-    """Per-channel 2-D conv as a sum of shifted multiply-adds (or, folded, one matmul).
-
-    `channels_first`: x and the output are [C, B, H, W] (lowering "bmm" only)."""
+    """Per-channel 2-D conv as a sum of shifted multiply-adds (or, folded, one matmul) of
+    x [B, H, W, C]; with lowering "bmm", one matmul per channel of x [C, B, H, W] (channel-major
+    in and out)."""
 
     kernel: tuple[int, int]
     stride: tuple[int, int]
     dtype: jnp.dtype = jnp.float32
     lowering: str = "shifted"  # or "folded", "bmm"
-    channels_first: bool = False
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
         (kh, kw), (sh, sw) = self.kernel, self.stride
         taps = kh * kw
-        c, wd = (x.shape[0], x.shape[3]) if self.channels_first else (x.shape[3], x.shape[2])
+        bmm = self.lowering == "bmm"
+        c, wd = (x.shape[0], x.shape[3]) if bmm else (x.shape[3], x.shape[2])
         w = self.param("kernel", nn.initializers.normal(np.sqrt(1.0 / taps)), (taps, c)).astype(self.dtype)
         b = self.param("bias", nn.initializers.zeros, (c,))
         x = x.astype(self.dtype)
-        if self.channels_first:
-            if self.lowering != "bmm":
-                raise ValueError(f"channels_first needs lowering='bmm', not {self.lowering!r}")
+        if bmm:
             _, n, h, _ = x.shape
             m = jnp.einsum("tio,tc->cio", jnp.asarray(_tap_matrix(h, wd, self.kernel, self.stride), w.dtype), w)
             y = jnp.einsum("cbi,cio->cbo", x.reshape(c, n, h * wd), m).reshape(c, n, -(-h // sh), -(-wd // sw))
             return _plus(y, b, channels_first=True)
         if self.lowering == "folded":
             y = _folded(x, _fold_kernel(w, kh, kw, sw, wd, depthwise=True), kh, sh, c)
-        elif self.lowering == "bmm":
-            n, h = x.shape[:2]
-            m = jnp.einsum("tio,tc->cio", jnp.asarray(_tap_matrix(h, wd, self.kernel, self.stride), w.dtype), w)
-            y = jnp.einsum("bic,cio->boc", x.reshape(n, h * wd, c), m).reshape(n, -(-h // sh), -(-wd // sw), c)
         else:
             y = sum(v * w[t] for t, v in enumerate(_shifted(x, self.kernel, self.stride)))
         return _plus(y, b)
@@ -267,7 +262,7 @@ class LidarEncoder(nn.Module):
         return nn.LayerNorm(name="embed_norm")(x.astype(jnp.float32))
 
     def _convs(self, x: jax.Array, act: Callable, dt: jnp.dtype) -> jax.Array:
-        # The standard convs' lowering: "hybrid" and "bmm(_cm)" fold them; the depthwise ones are
+        # The standard convs' lowering: "hybrid" and "bmm_cm" fold them; the depthwise ones are
         # folded only by "folded", shifted by "hybrid".
         impl = self.cfg.conv_impl
         lowering = "shifted" if impl == "shifted" else "folded"
@@ -278,7 +273,7 @@ class LidarEncoder(nn.Module):
             if i >= 2 and self.cfg.dsc:
                 if cm and i == 2:
                     x = x.transpose(3, 0, 1, 2)  # [B, H, W, C] -> [C, B, H, W]
-                dw = DepthwiseConv(kernel, stride, dt, dw_lowering, channels_first=cm, name=f"dsc{i + 1}_depthwise")
+                dw = DepthwiseConv(kernel, stride, dtype=dt, lowering=dw_lowering, name=f"dsc{i + 1}_depthwise")
                 x = Dense(ch, dtype=dt, channels_first=cm, name=f"dsc{i + 1}_pointwise")(dw(x))
             else:
                 x = Conv(ch, kernel, stride, dtype=dt, lowering=lowering, name=f"conv{i + 1}")(x)

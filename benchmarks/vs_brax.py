@@ -73,9 +73,8 @@ def conv_ppo_networks(
 
     def network(module, squeeze: bool):
         def apply(processor_params, params, obs):
-            # brax's loss passes [batch, unroll, obs]; the convs take one batch axis.
-            obs = preprocess_observations_fn(obs, processor_params)
-            y = module.apply(params, obs.reshape(-1, obs.shape[-1])).reshape(*obs.shape[:-1], -1)
+            # brax's loss passes [batch, unroll, obs]: the encoder carries leading axes through.
+            y = module.apply(params, preprocess_observations_fn(obs, processor_params))
             return y[..., 0] if squeeze else y
 
         return networks.FeedForwardNetwork(init=lambda key: module.init(key, dummy), apply=apply)

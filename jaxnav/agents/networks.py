@@ -262,8 +262,8 @@ class LidarEncoder(nn.Module):
         return nn.LayerNorm(name="embed_norm")(x.astype(jnp.float32))
 
     def _convs(self, x: jax.Array, act: Callable, dt: jnp.dtype) -> jax.Array:
-        # The standard convs' lowering: "hybrid" and "bmm_cm" fold them; the depthwise ones are
-        # folded only by "folded", shifted by "hybrid".
+        # The standard convs' lowering: all but "shifted" fold them. The depthwise ones are
+        # folded by "folded", shifted by "hybrid", batched matmuls (channel-major) by "bmm_cm".
         impl = self.cfg.conv_impl
         lowering = "shifted" if impl == "shifted" else "folded"
         dw_lowering = {"hybrid": "shifted", "bmm_cm": "bmm"}.get(impl, impl)

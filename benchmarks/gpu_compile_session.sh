@@ -8,6 +8,10 @@
 #   ROUND=startup  (default) init compiled before the chunk (`--startup serial`, the trainer up
 #                  to session 51) against beside it (`overlap`, the trainer since); autotuning
 #                  at level 1 (autotuned, without the buffer checks); the train CLI's startup.
+#   ROUND=spread   the cold compile's spread (38-60 s in session 64's recipes): the defaults
+#                  and autotuning at level 1 alternating, three fresh processes each, with the
+#                  overlap (about 7 minutes; session 51 saw level 1 compile 7.6 s faster in one
+#                  process each, at 0.987x the steps/s).
 set -o pipefail
 OUT=${OUT:-/tmp/jaxnav_out}
 mkdir -p "$OUT"
@@ -36,6 +40,11 @@ if [ "${ROUND:-startup}" = flags ]; then
   variant notriton "--xla_gpu_enable_triton_gemm=false" --startup serial
   cli default ""
   cli autotune0 "--xla_gpu_autotune_level=0"
+elif [ "$ROUND" = spread ]; then
+  for i in 1 2 3; do
+    variant "default_$i" "" --startup overlap
+    variant "autotune1_$i" "--xla_gpu_autotune_level=1" --startup overlap
+  done
 else
   variant serial "" --startup serial
   variant overlap "" --startup overlap

@@ -21,7 +21,7 @@ from brax.envs.base import State
 from flax import struct
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from jaxnav.agents.distributions import Beta, to_action
+from jaxnav.agents.distributions import SAMPLERS, Beta, to_action
 from jaxnav.agents.networks import ActorCritic
 from jaxnav.configlib import ConfigError, param, validate
 from jaxnav.vec_env import VecNavEnv
@@ -47,6 +47,10 @@ class PPOConfig:
     # Adam over one raveled parameter vector (optax.flatten): a few large kernels instead of a
     # few per parameter leaf. Same arithmetic; the optimizer state is then one vector.
     flat_optimizer: bool = param(False)
+    # How the rollout draws its Beta actions: "jax" (jax.random.beta) or "loopless"
+    # (distributions.beta_sample: the same Marsaglia-Tsang method with 8 proposals at once and no
+    # data-dependent loop; on a GPU each step of jax's rejection loop syncs with the host).
+    beta_sampler: str = param("jax", choices=SAMPLERS)
     reward_scale: float = param(0.1, lo=0.0, lo_open=True, doc="rewards are scaled before GAE")
     normalize_advantage: bool = param(True)
     safe: bool = param(True, doc="PPO-Lagrangian; False is plain PPO")
@@ -281,7 +285,7 @@ def make_program(
             k_act, _ = jax.random.split(k)
             obs = env_state.obs
             dist, value, cost_value = policy(params, obs)
-            u = dist.sample(k_act)
+            u = dist.sample(k_act, cfg.beta_sampler)
             nxt = env.step(env_state, to_action(u))
             m = nxt.metrics
             done = nxt.done

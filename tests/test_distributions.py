@@ -68,6 +68,8 @@ def test_loopless_sampler_compiles_without_data_dependent_loops():
 
 
 def test_the_rollout_samples_with_the_configured_sampler():
+    """With ppo.beta_sampler=loopless the compiled rollout keeps no data-dependent loop; with
+    jax's sampler it keeps four (its two Gamma draws' rejection loops, each with an inner one)."""
     from jaxnav import config as C
     from jaxnav.train import build_program
 

@@ -18,11 +18,13 @@ def test_log_prob_and_entropy_match_scipy(alpha, beta):
     assert float(d.entropy()) == pytest.approx(3 * stats.beta(alpha, beta).entropy(), rel=1e-5)
 
 
-def test_samples_follow_the_distribution():
-    d = Beta(jnp.full((20000, 1), 2.0), jnp.full((20000, 1), 5.0))
-    u = np.asarray(d.sample(jax.random.key(0)))[:, 0]
+@pytest.mark.parametrize("sampler", ["jax", "loopless"])
+@pytest.mark.parametrize("alpha, beta", [(2.0, 5.0), (1.2, 3.5), (3.0, 3.0), (7.5, 1.1), (0.5, 0.8)])
+def test_samples_follow_the_distribution(sampler, alpha, beta):
+    d = Beta(jnp.full((50000, 1), alpha), jnp.full((50000, 1), beta))
+    u = np.asarray(d.sample(jax.random.key(0), sampler))[:, 0]
     assert u.min() > 0.0 and u.max() < 1.0
-    assert stats.kstest(u, stats.beta(2.0, 5.0).cdf).pvalue > 1e-3
+    assert stats.kstest(u, stats.beta(alpha, beta).cdf).pvalue > 1e-3
 
 
 def test_mode_mean_and_action_mapping():
@@ -43,14 +45,6 @@ def dynamic_loops(compiled_hlo: str) -> int:
 def test_loopless_gamma_follows_the_distribution(a):
     g = np.exp(np.asarray(loopless_log_gamma(jax.random.key(0), jnp.full((50000,), a))))
     assert stats.kstest(g, stats.gamma(a).cdf).pvalue > 1e-3
-
-
-@pytest.mark.parametrize("alpha, beta", [(1.2, 3.5), (3.0, 3.0), (7.5, 1.1), (0.5, 0.8)])
-def test_loopless_beta_samples_follow_the_distribution(alpha, beta):
-    d = Beta(jnp.full((50000, 1), alpha), jnp.full((50000, 1), beta))
-    u = np.asarray(d.sample(jax.random.key(1), "loopless"))[:, 0]
-    assert u.min() > 0.0 and u.max() < 1.0
-    assert stats.kstest(u, stats.beta(alpha, beta).cdf).pvalue > 1e-3
 
 
 def test_loopless_sampler_compiles_without_data_dependent_loops():

@@ -39,9 +39,9 @@ def loopless_log_gamma(key: jax.Array, a: jax.Array, proposals: int = PROPOSALS)
     c = jax.lax.rsqrt(9.0 * d)
     x = jax.random.normal(k_x, (proposals, *a.shape), a.dtype)
     u = jax.random.uniform(k_u, (proposals, *a.shape), a.dtype)
-    v = 1.0 + c * x
-    log_v = 3.0 * jnp.log(jnp.maximum(v, jnp.finfo(a.dtype).tiny))
-    accept = (v > 0.0) & (jnp.log(u) < 0.5 * x * x + d - d * jnp.exp(log_v) + d * log_v)
+    v = (1.0 + c * x) ** 3
+    log_v = jnp.log(jnp.maximum(v, jnp.finfo(a.dtype).tiny))  # finite where v <= 0 (rejected)
+    accept = (v > 0.0) & (jnp.log(u) < 0.5 * x * x + d - d * v + d * log_v)
     first = jnp.argmax(accept.at[-1].set(True), axis=0)  # the last proposal when none accepted
     log_g = jnp.log(d) + jnp.take_along_axis(log_v, first[None], axis=0)[0]
     # log U / a, with log U = -Exponential (log1p(-U) of a uniform in [0, 1) is finite).

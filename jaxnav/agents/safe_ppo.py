@@ -47,9 +47,8 @@ class PPOConfig:
     # Adam over one raveled parameter vector (optax.flatten): a few large kernels instead of a
     # few per parameter leaf. Same arithmetic; the optimizer state is then one vector.
     flat_optimizer: bool = param(False)
-    # How the rollout draws its Beta actions: "jax" (jax.random.beta) or "loopless"
-    # (distributions.beta_sample: the same Marsaglia-Tsang method with 8 proposals at once and no
-    # data-dependent loop; on a GPU each step of jax's rejection loop syncs with the host).
+    # How the rollout draws its Beta actions: "jax" (jax.random.beta) or "loopless", with no
+    # data-dependent loop (distributions.loopless_log_gamma says why and how).
     beta_sampler: str = param("jax", choices=SAMPLERS)
     reward_scale: float = param(0.1, lo=0.0, lo_open=True, doc="rewards are scaled before GAE")
     normalize_advantage: bool = param(True)

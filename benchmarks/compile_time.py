@@ -82,7 +82,7 @@ def main() -> None:
     cfg = config_lib.load(args.config, args.overrides)
     row = measure(cfg, args.iterations or cfg.chunk_iterations, args.reps, args.startup)
     print_table([row], COLUMNS)
-    write_json(args.json, config=args.config, overrides=args.overrides, xla_flags=flags, rows=[row])
+    write_json(args.json, config=args.config, overrides=args.overrides, rows=[row])
 
 
 if __name__ == "__main__":

@@ -34,3 +34,4 @@ ppo:
   lambda_lr: 0.05
   lambda_init: 0.15
   flat_optimizer: true        # as in paper.yaml: the same steps, 1.13x the env steps/s (one H200)
+  beta_sampler: loopless      # as in paper.yaml: the same distribution, 1.11x (one H100)

@@ -30,6 +30,9 @@ ppo:
   cost_limit: 0.03          # 0.02 bound from 200 obstacles on and cost success at 300; 0.05 never bound
   lambda_lr: 0.05
   flat_optimizer: true      # 1.13x the env steps/s of per-leaf Adam on one H200, same steps (RESULTS.md)
+  # 1.11x the env steps/s of jax.random.beta on one H100 (RESULTS.md, session 65): the same
+  # Beta distribution without data-dependent loops; other draws than the shipped checkpoints saw.
+  beta_sampler: loopless
 curriculum:
   - {num_obstacles: 100, env_steps: 60000000}
   - {num_obstacles: 200, env_steps: 60000000}

@@ -307,8 +307,9 @@ DETERMINISTIC = ("mean", "mode")
 
 class Policy:
     """A trained actor: `policy(obs)` is the deterministic action (the Beta mean mapped to
-    [-1, 1]^3), `policy(obs, key)` a sampled one; obs is [157] or [..., 157]. Pure and
-    jit/vmap-friendly: the parameters are a pytree attribute, not hidden state.
+    [-1, 1]^3), `policy(obs, key)` a sampled one (drawn by the run's `ppo.beta_sampler`, as its
+    rollout drew them); obs is [157] or [..., 157]. Pure and jit/vmap-friendly: the parameters
+    are a pytree attribute, not hidden state.
 
     The mean, not the mode, is the deterministic action: where one of alpha, beta nears 1 the
     mode jumps to the interval's edge, i.e. a saturated command (full climb, full speed). On
@@ -340,7 +341,7 @@ class Policy:
         the persistent compilation cache) for every checkpoint of the same network."""
         dist = self.distribution(obs, params)
         if key is not None:
-            u = dist.sample(key)
+            u = dist.sample(key, self.config.ppo.beta_sampler)  # as the run's rollout drew them
         else:
             u = dist.mean() if self.deterministic == "mean" else dist.mode()
         a = distributions.to_action(u)

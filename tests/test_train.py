@@ -1,3 +1,4 @@
+import dataclasses
 import inspect
 import json
 
@@ -8,6 +9,7 @@ import pytest
 
 from jaxnav import checkpoint
 from jaxnav import config as C
+from jaxnav.agents import distributions
 from jaxnav.configlib import ConfigError
 from jaxnav.evaluate import rollout_episodes
 from jaxnav.train import main, train
@@ -265,6 +267,13 @@ def test_load_policy_is_jittable_and_vmappable(tiny_cfg, one_chunk_run):
     np.testing.assert_allclose(batched[0], a, atol=1e-5)
     sampled = jax.jit(policy)(obs, jax.random.key(3))
     assert sampled.shape == (5, 3) and not np.allclose(sampled, batched)
+    # A sampled action is drawn as the run's rollout drew its actions.
+    dist, key = policy.distribution(obs), jax.random.key(3)
+    draws = {s: distributions.to_action(dist.sample(key, s)) for s in ("jax", "loopless")}
+    assert not np.allclose(draws["jax"], draws["loopless"])
+    for sampler, expect in draws.items():
+        cfg = dataclasses.replace(tiny_cfg, ppo=dataclasses.replace(tiny_cfg.ppo, beta_sampler=sampler))
+        np.testing.assert_allclose(checkpoint.Policy(policy.params, policy.net, cfg)(obs, key), expect, atol=1e-6)
     # One checkpoint folder loads too.
     checkpoint.load_policy(one_chunk_run / "checkpoints" / "2")
 

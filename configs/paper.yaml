@@ -3,7 +3,9 @@
 # With a curriculum the run length is the sum of the stages (total_env_steps is derived).
 # These are the settings of the shipped model (checkpoints/paper_full/README.md), trained (in
 # two GPU calls: a 7.4-minute run and a warm resume) with Adam per parameter leaf
-# (`ppo.flat_optimizer`, set since, takes the same steps in fewer kernels) and 50-iteration chunks.
+# (`ppo.flat_optimizer`, set since, takes the same steps in fewer kernels), `jax.random.beta`
+# actions (`ppo.beta_sampler`, set since, draws the same distribution with other random numbers)
+# and 50-iteration chunks.
 # Stages are rounded to whole chunks: with 10-iteration chunks they train 230 / 230 / 1,140
 # iterations (419M env steps, the plan below to 0.2%). The shipped checkpoints were trained with
 # `chunk_iterations=50` (250 / 250 / 1,150 iterations, 433M): pass that to reproduce them.

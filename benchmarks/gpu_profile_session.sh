@@ -15,11 +15,11 @@
 #    kernels lose their sources), to set beside session 36's prof_paper_nocmdbuf.json;
 # 4. (not with QUICK=1) the env alone at 16,384 envs (#5's 10M target).
 # Timeouts below are without part 1, which adds 90 s.
-# NOPROF=1: parts 1-2 only (340 s of timeouts), to leave device time for a recipe run after it.
-# SHORT=1: part 1 and one fresh training run of each setting (170 s of timeouts), for when little
+# NOPROF=1: parts 1-2 only (385 s of timeouts), to leave device time for a recipe run after it.
+# SHORT=1: part 1 and one fresh training run of each setting (215 s of timeouts), for when little
 # device time is left; a single pair cannot tell a difference under about 4% from run-to-run spread.
-# QUICK=1: parts 1-3 (460 s of timeouts; in session 38 the layout A/B's parts 1-3 took 425 s).
-# All parts: 540 s of timeouts; with part 1, 630 s, more than one device command may take (600 s).
+# QUICK=1: parts 1-3 (505 s of timeouts; in session 38 the layout A/B's parts 1-3 took 425 s).
+# All parts: 585 s of timeouts; with part 1, 675 s, more than one device command may take (600 s).
 # The working tree plus .whl/ must stay under the device's 64 MiB.
 set -o pipefail
 : "${NAME:?set NAME (the candidate) and CAND (its override)}" "${CAND:?set CAND (the override to A/B)}"
@@ -39,7 +39,8 @@ fi
 # then the cache load; the timed steps are the same program), which saves about 80 s.
 export JAX_COMPILATION_CACHE_DIR=${JAX_COMPILATION_CACHE_DIR:-/tmp/jaxnav_jit_cache}
 TT="python -m benchmarks.train_throughput --config configs/paper.yaml --iterations 3 --reps 3"
-timeout 85 $TT --json "$OUT/tt_default_1.json"
+# The first process on a fresh machine ran past 85 s in session 65 (every later one took under 60).
+timeout 130 $TT --json "$OUT/tt_default_1.json"
 timeout 85 $TT --json "$OUT/tt_${NAME}_1.json" $CAND
 [ -n "$SHORT" ] && { say "short A/B done"; exit 0; }
 timeout 85 $TT --json "$OUT/tt_default_2.json"

@@ -4,7 +4,9 @@
     python -m benchmarks.train_throughput --config configs/paper.yaml --env-multipliers 1 2 4   # GPU
 
 Each timed call runs `--iterations` full iterations (rollout + GAE + update + dual step) in one
-jitted scan; steps/s is the median over `--reps` calls after a warm-up.
+jitted scan; steps/s is the median over `--reps` calls after a warm-up. `--jax-elu` times the
+network with `jax.nn.elu`'s own autodiff instead of `networks.elu` (same gradients, more bytes
+kept for the backward): the A/B of RESULTS.md session 65.
 """
 
 from __future__ import annotations
@@ -16,6 +18,7 @@ import jax
 
 from benchmarks.common import compile_and_time, device_name, median, print_table, versions, write_json
 from jaxnav import config as config_lib
+from jaxnav.agents import networks
 from jaxnav.agents.networks import count_params
 from jaxnav.train import build_program
 
@@ -44,8 +47,11 @@ def main() -> None:
     p.add_argument("--reps", type=int, default=3)
     p.add_argument("--env-multipliers", type=int, nargs="+", default=[1])
     p.add_argument("--json", default=None)
+    p.add_argument("--jax-elu", action="store_true", help="jax.nn.elu's autodiff backward (A/B baseline)")
     p.add_argument("overrides", nargs="*")
     args = p.parse_args()
+    if args.jax_elu:  # looked up when the network is traced
+        networks.ACTIVATIONS["elu"] = jax.nn.elu
     print(f"device {device_name()}  versions {versions()}")
     base = config_lib.load(args.config, args.overrides)
     rows = []
@@ -59,6 +65,7 @@ def main() -> None:
         args.json,
         config=args.config,
         overrides=args.overrides,
+        jax_elu=args.jax_elu,
         rows=rows,
     )
 

@@ -1,3 +1,4 @@
+import functools
 import textwrap
 from pathlib import Path
 
@@ -204,6 +205,48 @@ def test_conv_lowerings_compute_the_same_function_with_the_same_params(dsc, impl
     _, v, _ = other.apply({"params": params}, obs)
     _, v2, _ = other.apply({"params": params}, obs.reshape(2, 8, 157))
     np.testing.assert_allclose(v2.reshape(-1), v, rtol=1e-5, atol=1e-6)
+
+
+def test_elu_has_jax_elu_values_and_gradients_and_keeps_only_its_output():
+    """`networks.elu` is `jax.nn.elu` with a backward that reads the output: the same values and
+    gradients, bit for bit, and one residual (y) where jax's autodiff keeps more."""
+    from jaxnav.agents.networks import elu
+
+    x = jnp.concatenate([jnp.linspace(-30.0, 30.0, 2001), jnp.array([0.0, -0.0, 1e-30, -1e-30, -1e-6])])
+    for dt in (jnp.float32, jnp.bfloat16):
+        xd, g = x.astype(dt), jnp.cos(x * 7.0).astype(dt)  # a cotangent that is not all ones
+        ours, ours_vjp = jax.vjp(elu, xd)
+        theirs, theirs_vjp = jax.vjp(jax.nn.elu, xd)
+        np.testing.assert_array_equal(np.asarray(ours, np.float32), np.asarray(theirs, np.float32))
+        (ga,), (gb,) = ours_vjp(g), theirs_vjp(g)
+        assert ga.dtype == gb.dtype == dt
+        np.testing.assert_array_equal(np.asarray(ga, np.float32), np.asarray(gb, np.float32))
+        assert sum(r.nbytes for r in jax.tree.leaves(ours_vjp)) == xd.nbytes
+        assert sum(r.nbytes for r in jax.tree.leaves(theirs_vjp)) > xd.nbytes
+
+
+def test_the_paper_network_with_jax_elu_has_the_same_gradient_and_keeps_more(monkeypatch):
+    """The whole paper network (bfloat16 `bmm_cm` encoder): the gradient is what `jax.nn.elu`
+    gives, and the backward keeps fewer bytes (what the custom backward is for)."""
+    import flax.linen as nn
+
+    from jaxnav.agents import networks
+
+    cfg = NetworkConfig(conv_impl="bmm_cm", compute_dtype="bfloat16")
+    net, init = make_network(cfg)
+    params, obs = init(jax.random.key(0)), jax.random.uniform(jax.random.key(1), (32, 157))
+
+    def grad_and_residual_bytes():
+        f = functools.partial(_probe, net, obs=obs)
+        residuals = jax.eval_shape(lambda p: jax.vjp(f, p)[1], params)  # shapes only: no compute
+        return jax.jit(jax.grad(f))(params), sum(r.size * r.dtype.itemsize for r in jax.tree.leaves(residuals))
+
+    ours, ours_bytes = grad_and_residual_bytes()
+    monkeypatch.setitem(networks.ACTIVATIONS, "elu", nn.elu)
+    theirs, theirs_bytes = grad_and_residual_bytes()
+    for a, b in zip(jax.tree.leaves(ours), jax.tree.leaves(theirs), strict=True):
+        np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-7)
+    assert ours_bytes < 0.85 * theirs_bytes, (ours_bytes, theirs_bytes)
 
 
 def test_encoder_dense_is_flax_dense_with_the_same_params():

@@ -81,7 +81,29 @@ class NetworkConfig:
 
 # (kernel (az, el), stride (az, el)) per conv layer.
 CONV_LAYOUT = (((5, 3), (2, 1)), ((5, 3), (2, 1)), ((5, 3), (1, 2)), ((3, 3), (3, 2)))
-ACTIVATIONS: dict[str, Callable] = {"elu": nn.elu, "relu": nn.relu, "tanh": nn.tanh, "silu": nn.silu}
+
+
+@jax.custom_vjp
+def elu(x: jax.Array) -> jax.Array:
+    """`jax.nn.elu` whose backward reads its output: the derivative is 1 where y > 0, else y + 1
+    (jax's own expm1 rule, so the gradients are the same). Autodiff of `jax.nn.elu` keeps the
+    sign mask and the expm1 result for the backward, two tensors beside y; this keeps only y, which
+    the next layer keeps anyway as its matmul's input (7.5% fewer bytes for the paper network's
+    gradient on the CPU, RESULTS.md session 65)."""
+    return jax.nn.elu(x)
+
+
+def _elu_fwd(x: jax.Array) -> tuple[jax.Array, jax.Array]:
+    y = jax.nn.elu(x)
+    return y, y
+
+
+def _elu_bwd(y: jax.Array, g: jax.Array) -> tuple[jax.Array]:
+    return (jnp.where(y > 0, g, g * (y + 1)),)
+
+
+elu.defvjp(_elu_fwd, _elu_bwd)
+ACTIVATIONS: dict[str, Callable] = {"elu": elu, "relu": nn.relu, "tanh": nn.tanh, "silu": nn.silu}
 
 
 def _plus(y: jax.Array, bias: jax.Array, channels_first: bool = False) -> jax.Array:

@@ -99,7 +99,9 @@ def _elu_fwd(x: jax.Array) -> tuple[jax.Array, jax.Array]:
 
 
 def _elu_bwd(y: jax.Array, g: jax.Array) -> tuple[jax.Array]:
-    return (jnp.where(y > 0, g, g * (y + 1)),)
+    # Named, so that benchmarks/profile_kernels.py's table shows the ELU's backward as such.
+    with jax.named_scope("elu_backward"):
+        return (jnp.where(y > 0, g, g * (y + 1)),)
 
 
 elu.defvjp(_elu_fwd, _elu_bwd)

@@ -31,12 +31,17 @@ def compile_and_time(fn: Callable, args: tuple, reps: int = 3) -> tuple[float, l
     compiled = jax.jit(fn).lower(*args).compile()
     compile_s = time.perf_counter() - t0
     jax.block_until_ready(compiled(*args))  # warm-up
+    return compile_s, time_calls(compiled, args, reps)
+
+
+def time_calls(compiled: Callable, args: tuple, reps: int) -> list[float]:
+    """Wall seconds of each of `reps` calls of an already compiled and warmed-up `compiled(*args)`."""
     times = []
     for _ in range(reps):
         t0 = time.perf_counter()
         jax.block_until_ready(compiled(*args))
         times.append(time.perf_counter() - t0)
-    return compile_s, times
+    return times
 
 
 def median(xs: list[float]) -> float:

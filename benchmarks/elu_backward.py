@@ -15,12 +15,13 @@ from __future__ import annotations
 
 import argparse
 import functools
+import time
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from benchmarks.common import compile_and_time, device_name, median, print_table, versions, write_json
+from benchmarks.common import device_name, median, print_table, time_calls, versions, write_json
 from jaxnav import config as config_lib
 from jaxnav.agents import networks
 
@@ -39,9 +40,11 @@ def measure(cfg: config_lib.TrainConfig, batch: int, reps: int, name: str, elu) 
         return -dist.log_prob(u).mean() + (v**2).mean() + (c**2).mean()
 
     residuals = jax.eval_shape(lambda p: jax.vjp(functools.partial(loss, obs=obs), p)[1], params)
-    grad = jax.grad(loss)
-    compile_s, times = compile_and_time(grad, (params, obs), reps)
-    compiled = jax.jit(grad).lower(params, obs).compile()  # the same program again, for its analyses
+    t0 = time.perf_counter()
+    compiled = jax.jit(jax.grad(loss)).lower(params, obs).compile()
+    compile_s = time.perf_counter() - t0
+    grads = jax.block_until_ready(compiled(params, obs))  # the warm-up, kept for the comparison
+    times = time_calls(compiled, (params, obs), reps)
     cost = compiled.cost_analysis()
     cost = cost[0] if isinstance(cost, list) else cost
     row = dict(
@@ -54,7 +57,7 @@ def measure(cfg: config_lib.TrainConfig, batch: int, reps: int, name: str, elu) 
         ms_per_call=1e3 * median(times),
         times_s=times,
     )
-    return row, jax.tree.leaves(jax.jit(grad)(params, obs))
+    return row, jax.tree.leaves(grads)
 
 
 def main() -> None:

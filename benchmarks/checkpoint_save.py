@@ -58,6 +58,7 @@ def main() -> None:
                     complete=mgr.latest_step() == args.saves,
                 )
             )
+            mgr.close()
     finally:
         shutil.rmtree(root, ignore_errors=True)
     print_table(rows, ["mode", "state_mb", "median_blocked_s", "min_s", "max_s", "final_wait_s", "complete"])

@@ -75,7 +75,8 @@ def done_iterations(run: Path) -> int:
     """Iterations `run` has checkpointed (0 if none)."""
     if not (run / checkpoint.CHECKPOINT_DIR).is_dir():
         return 0
-    return checkpoint.manager(run).latest_step() or 0
+    with checkpoint.manager(run) as mgr:
+        return mgr.latest_step() or 0
 
 
 def chunk_timings(metrics: list[dict], batch: int) -> list[dict]:

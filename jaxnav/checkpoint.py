@@ -229,7 +229,10 @@ def _chunk_outruns_clock(rows: list[dict], i: int) -> bool:
 
 
 def manager(run_dir: Path, keep: int = 3, keep_steps: tuple[int, ...] = ()) -> ocp.CheckpointManager:
-    """Checkpoints of a run: the latest `keep`, plus `keep_steps` (curriculum stage ends) forever."""
+    """Checkpoints of a run: the latest `keep`, plus `keep_steps` (curriculum stage ends) forever.
+
+    Close it when done (`with manager(run_dir) as mgr:`): closing waits for saves in flight.
+    """
     from orbax.checkpoint import checkpoint_managers as cm
 
     policy = cm.AnyPreservationPolicy([cm.LatestN(keep), cm.CustomSteps(list(keep_steps))])
@@ -376,17 +379,14 @@ def load_policy(
             raise ConfigError(f"checkpoint {str(run_dir)!r} was trained with a different config: {diff}")
     net, init = make_network(cfg.network, cfg.env.observation_size)
     like = jax.eval_shape(init, jax.random.key(0))
-    mgr = manager(run_dir)
-    step = mgr.latest_step() if step is None else step
-    if step is None:
-        raise FileNotFoundError(f"run {str(run_dir)!r} has no checkpoint yet")
-    try:
-        out = mgr.restore(
-            step,
-            args=ocp.args.Composite(params=ocp.args.StandardRestore(_here(like))),
-        )
-    except (ValueError, KeyError) as e:
-        raise ConfigError(f"checkpoint {step} in {str(run_dir)!r} does not match its config's network: {e}") from e
+    with manager(run_dir) as mgr:
+        step = mgr.latest_step() if step is None else step
+        if step is None:
+            raise FileNotFoundError(f"run {str(run_dir)!r} has no checkpoint yet")
+        try:
+            out = mgr.restore(step, args=ocp.args.Composite(params=ocp.args.StandardRestore(_here(like))))
+        except (ValueError, KeyError) as e:
+            raise ConfigError(f"checkpoint {step} in {str(run_dir)!r} does not match its config's network: {e}") from e
     return Policy(out["params"], net, cfg, deterministic)
 
 
@@ -421,19 +421,19 @@ def export_policy(run_dir_or_checkpoint: str | Path, dst: str | Path, note: str 
     `dst/README.md` (e.g. the training command).
     """
     run_dir, step = _find_run(Path(run_dir_or_checkpoint))
-    src = manager(run_dir)
-    step = src.latest_step() if step is None else step
-    policy = load_policy(run_dir / CHECKPOINT_DIR / str(step))
-    if learner:
+    with manager(run_dir) as src:
+        step = src.latest_step() if step is None else step
+        policy = load_policy(run_dir / CHECKPOINT_DIR / str(step))
+        if not learner:
+            return save_policy(dst, policy.params, policy.config, step=step, note=note)
         if not has_item(src, step, "learner"):
             raise FileNotFoundError(f"checkpoint {step} of {str(run_dir)!r} has no learner state to export")
         meta = _saved(src, step, "learner")
         target = ocp.args.StandardRestore(_here(dict(meta.tree)))
         raw = src.restore(step, args=ocp.args.Composite(learner=target))["learner"]
-        return save_policy(
-            dst, policy.params, policy.config, step=step, note=note, learner=raw, learner_metadata=meta.custom_metadata
-        )
-    return save_policy(dst, policy.params, policy.config, step=step, note=note)
+    return save_policy(
+        dst, policy.params, policy.config, step=step, note=note, learner=raw, learner_metadata=meta.custom_metadata
+    )
 
 
 def save_policy(
@@ -457,9 +457,8 @@ def save_policy(
     if learner is not None:
         items["learner"] = ocp.args.StandardSave(learner, custom_metadata=learner_metadata)
     write_config(dst, cfg)
-    out = manager(dst)
-    out.save(step, args=ocp.args.Composite(**items))
-    out.wait_until_finished()
+    with manager(dst) as out:  # closing waits for the save
+        out.save(step, args=ocp.args.Composite(**items))
     if note:
         (dst / "README.md").write_text(note)
     return dst

@@ -26,10 +26,12 @@ import time
 from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
+from typing import Any
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+import orbax.checkpoint as ocp
 
 from jaxnav import checkpoint
 from jaxnav import config as config_lib
@@ -180,15 +182,32 @@ def train(
     machines with a per-command time limit. `on_compiled` is called once the first chunk is
     compiled, as training starts (benchmarks.time_to_target compiles its next phase then).
     """
-    from tqdm import tqdm
-
     run_dir = Path(run_dir)
     # Fine-tuning: read (and check) the starting params before anything is compiled.
     start_params = checkpoint.load_init_params(cfg.init_from, cfg) if cfg.init_from and not resume else None
     run_dir.mkdir(parents=True, exist_ok=True)
+    keep = tuple(stage_ends(cfg)) if cfg.curriculum else ()
+    # Closed however the run ends (orbax's threads and metadata stores), once its saves are written.
+    with checkpoint.manager(run_dir, cfg.keep_checkpoints, keep_steps=keep) as mgr:
+        return _train(cfg, run_dir, mgr, start_params, resume, quiet, max_chunks, stop_after_s, on_compiled)
+
+
+def _train(
+    cfg: config_lib.TrainConfig,
+    run_dir: Path,
+    mgr: ocp.CheckpointManager,
+    start_params: Any,
+    resume: bool,
+    quiet: bool,
+    max_chunks: int | None,
+    stop_after_s: float | None,
+    on_compiled: Callable[[], None] | None,
+) -> dict:
+    """`train`'s program, with the run's checkpoint manager open."""
+    from tqdm import tqdm
+
     prog = build_program(cfg)
     ends = stage_ends(cfg)
-    mgr = checkpoint.manager(run_dir, cfg.keep_checkpoints, keep_steps=tuple(ends) if cfg.curriculum else ())
     _, init_params = make_network(cfg.network, cfg.env.observation_size)
 
     def enter(state, stage: jax.Array):

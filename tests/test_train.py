@@ -75,6 +75,31 @@ def assert_same_run(a, b) -> tuple[list[dict], list[dict]]:
     return ma, mb
 
 
+def test_train_and_policy_io_close_their_checkpoint_managers(tmp_path, tiny_cfg, one_chunk_run, monkeypatch):
+    """Every orbax manager that a run, a load or an export opens is closed before it returns
+    (orbax's documented use: its metadata-store thread ends then, not whenever the garbage
+    collector gets to it), including when the call fails."""
+    opened = []
+
+    def spy(*args, **kwargs):
+        mgr = make(*args, **kwargs)
+        opened.append(mgr)
+        close = mgr.close
+        mgr.close = lambda: (opened.remove(mgr), close())[1]
+        return mgr
+
+    make = checkpoint.manager
+    monkeypatch.setattr(checkpoint, "manager", spy)
+    run = copy_run(one_chunk_run, tmp_path / "r")
+    train(tiny_cfg, run, resume=True, quiet=True, max_chunks=1)
+    checkpoint.load_policy(run)
+    checkpoint.export_policy(run, tmp_path / "export", learner=True)
+    checkpoint.load_policy(tmp_path / "export")
+    with pytest.raises(FileExistsError):
+        train(tiny_cfg, run, quiet=True)  # a run directory that holds checkpoints needs --resume
+    assert opened == []
+
+
 def test_resume_continues_bit_for_bit(tmp_path, tiny_cfg, one_chunk_run, full_run):
     copy_run(one_chunk_run, tmp_path / "b")
     assert checkpoint.manager(tmp_path / "b").latest_step() == 2

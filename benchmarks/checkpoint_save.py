@@ -38,27 +38,26 @@ def main() -> None:
     root = Path(tempfile.mkdtemp(prefix="ckpt_bench_"))
     try:
         for wait in (True, False):
-            mgr = checkpoint.manager(root / f"wait_{wait}", keep=3)
-            blocked = []
-            for i in range(1, args.saves + 1):
+            with checkpoint.manager(root / f"wait_{wait}", keep=3) as mgr:
+                blocked = []
+                for i in range(1, args.saves + 1):
+                    t = time.perf_counter()
+                    checkpoint.save(mgr, i, state, cfg, wait=wait)
+                    blocked.append(time.perf_counter() - t)
+                    time.sleep(args.gap)
                 t = time.perf_counter()
-                checkpoint.save(mgr, i, state, cfg, wait=wait)
-                blocked.append(time.perf_counter() - t)
-                time.sleep(args.gap)
-            t = time.perf_counter()
-            mgr.wait_until_finished()
-            rows.append(
-                dict(
-                    mode="synchronous" if wait else "background",
-                    state_mb=mb,
-                    median_blocked_s=median(blocked),
-                    min_s=min(blocked),
-                    max_s=max(blocked),
-                    final_wait_s=time.perf_counter() - t,
-                    complete=mgr.latest_step() == args.saves,
+                mgr.wait_until_finished()
+                rows.append(
+                    dict(
+                        mode="synchronous" if wait else "background",
+                        state_mb=mb,
+                        median_blocked_s=median(blocked),
+                        min_s=min(blocked),
+                        max_s=max(blocked),
+                        final_wait_s=time.perf_counter() - t,
+                        complete=mgr.latest_step() == args.saves,
+                    )
                 )
-            )
-            mgr.close()
     finally:
         shutil.rmtree(root, ignore_errors=True)
     print_table(rows, ["mode", "state_mb", "median_blocked_s", "min_s", "max_s", "final_wait_s", "complete"])

@@ -187,7 +187,8 @@ def train(
     start_params = checkpoint.load_init_params(cfg.init_from, cfg) if cfg.init_from and not resume else None
     run_dir.mkdir(parents=True, exist_ok=True)
     keep = tuple(stage_ends(cfg)) if cfg.curriculum else ()
-    # Closed however the run ends (orbax's threads and metadata stores), once its saves are written.
+    # Closed however the run ends, and closing waits for the saves in flight: no checkpoint is
+    # left half-written at return or on an error (and orbax's metadata-store thread ends).
     with checkpoint.manager(run_dir, cfg.keep_checkpoints, keep_steps=keep) as mgr:
         return _train(cfg, run_dir, mgr, start_params, resume, quiet, max_chunks, stop_after_s, on_compiled)
 
@@ -374,7 +375,6 @@ def _train(
             flush()  # a finished chunk's rows and checkpoint are kept, whatever ends the loop
         finally:
             compiler.shutdown()
-            mgr.wait_until_finished()  # no checkpoint left half-written at return or on an error
     bar.close()
     _plot(run_dir)
     return last

@@ -59,3 +59,22 @@ def test_kernels_are_sorted_into_the_parts_of_an_iteration():
     assert ppo == "PPO bookkeeping (GAE, shuffles, losses)"
     assert part("/site/jax/_src/random.py", f"{loop}/threefry") == "other library code"
     assert part("?", "?") == "no source line"
+
+
+def test_the_encoders_activations_are_charged_to_their_layers():
+    """Each conv layer's ELU runs under `<layer>_act`, forward and backward, so that a kernel
+    profile can tell whose activation a kernel is (the activations run outside the layer modules)."""
+    from jaxnav.agents.networks import NetworkConfig, make_network
+
+    net, init = make_network(NetworkConfig(conv_impl="bmm_cm", compute_dtype="bfloat16"))
+    params, obs = init(jax.random.key(0)), jnp.ones((8, 157))
+
+    def loss(p):
+        dist, v, c = net.apply({"params": p}, obs)
+        return dist.alpha.sum() + v.sum() + c.sum()
+
+    op_names = [op for op, _, _ in hlo_sources(jax.jit(jax.grad(loss)).lower(params).compile().as_text()).values()]
+    for layer in ("conv1", "conv2", "dsc3", "dsc4"):
+        forward = [op for op in op_names if f"/{layer}_act/" in op and "transpose(" not in op]
+        backward = [op for op in op_names if f"/{layer}_act/" in op and "transpose(" in op]
+        assert forward and backward, (layer, forward[:2], backward[:2])

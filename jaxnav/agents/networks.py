@@ -295,13 +295,17 @@ class LidarEncoder(nn.Module):
         lead, x = x.shape[:-3], x.reshape(-1, *x.shape[-3:])
         for i, ((kernel, stride), ch) in enumerate(zip(CONV_LAYOUT, self.cfg.conv_channels, strict=True)):
             if i >= 2 and self.cfg.dsc:
+                layer = f"dsc{i + 1}"
                 if cm and i == 2:
                     x = x.transpose(3, 0, 1, 2)  # [B, H, W, C] -> [C, B, H, W]
-                dw = DepthwiseConv(kernel, stride, dtype=dt, lowering=dw_lowering, name=f"dsc{i + 1}_depthwise")
-                x = Dense(ch, dtype=dt, channels_first=cm, name=f"dsc{i + 1}_pointwise")(dw(x))
+                dw = DepthwiseConv(kernel, stride, dtype=dt, lowering=dw_lowering, name=f"{layer}_depthwise")
+                x = Dense(ch, dtype=dt, channels_first=cm, name=f"{layer}_pointwise")(dw(x))
             else:
-                x = Conv(ch, kernel, stride, dtype=dt, lowering=lowering, name=f"conv{i + 1}")(x)
-            x = act(x)
+                layer = f"conv{i + 1}"
+                x = Conv(ch, kernel, stride, dtype=dt, lowering=lowering, name=layer)(x)
+            # Named, so that a kernel profile can tell which layer's activation a kernel is.
+            with jax.named_scope(f"{layer}_act"):
+                x = act(x)
         if cm:
             x = x.transpose(1, 2, 3, 0)  # back to [B, H, W, C]: the embedding's input order
         return x.reshape(*lead, -1)

@@ -88,8 +88,8 @@ def elu(x: jax.Array) -> jax.Array:
     """`jax.nn.elu` whose backward reads its output: the derivative is 1 where y > 0, else y + 1
     (jax's own expm1 rule, so the gradients are the same). Autodiff of `jax.nn.elu` keeps the
     sign mask and the expm1 result for the backward, two tensors beside y; this keeps only y, which
-    the next layer keeps anyway as its matmul's input (7.5% fewer bytes for the paper network's
-    gradient on the CPU, RESULTS.md session 65)."""
+    the next layer keeps anyway as its matmul's input. Training ran 1.075x faster with it on one
+    H200, with 0.68x the peak memory (RESULTS.md session 67)."""
     return jax.nn.elu(x)
 
 

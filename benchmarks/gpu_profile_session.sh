@@ -18,6 +18,7 @@
 # NOPROF=1: parts 1-2 only (385 s of timeouts), to leave device time for a recipe run after it.
 # SHORT=1: part 1 and one fresh training run of each setting (215 s of timeouts), for when little
 # device time is left; a single pair cannot tell a difference under about 4% from run-to-run spread.
+# PROF_DEFAULT=1: part 3 profiles the paper config as shipped, not the candidate.
 # QUICK=1: parts 1-3 (505 s of timeouts; in session 38 the layout A/B's parts 1-3 took 425 s).
 # All parts: 585 s of timeouts; with part 1, 675 s, more than one device command may take (600 s).
 # The working tree plus .whl/ must stay under the device's 64 MiB.
@@ -48,8 +49,11 @@ timeout 85 $TT --json "$OUT/tt_${NAME}_2.json" $CAND
 say "A/Bs done"
 [ -n "$NOPROF" ] && exit 0
 PROF="python -m benchmarks.profile_kernels --config configs/paper.yaml --iterations 2"
-XLA_FLAGS=--xla_gpu_enable_command_buffer= timeout 120 $PROF --top 45 --json "$OUT/prof_${NAME}_nocmdbuf.json" \
-  $CAND
+# PROF_DEFAULT=1 profiles the paper config as shipped instead of the candidate.
+pname=$NAME pcand=$CAND
+[ -n "$PROF_DEFAULT" ] && pname=default pcand=
+XLA_FLAGS=--xla_gpu_enable_command_buffer= timeout 120 $PROF --top 45 --json "$OUT/prof_${pname}_nocmdbuf.json" \
+  $pcand
 say "kernels done"
 [ -n "$QUICK" ] && exit 0
 timeout 80 python -m benchmarks.env_throughput --num-envs 16384 --variants env --steps 100 --json "$OUT/env16k.json"

@@ -10,7 +10,8 @@ over azimuth patches with a kernel-built structured weight), `hybrid` / `hybrid-
 standard convs, shifted depthwise convs), `bmm_cm` / `bmm_cm-bf16` (folded standard convs, the
 separable layers channel-major, each depthwise conv a batched matmul per channel), `flax-conv`
 (flax nn.Conv with feature_group_count for the depthwise layers), `mlp` (an MLP of about the same
-parameter count: the ceiling).
+parameter count: the ceiling). A `+trunk16` suffix (e.g. `bmm_cm-bf16+trunk16`) adds
+`network.trunk_dtype=bfloat16`. A variant named twice is timed twice (run-to-run spread).
 """
 
 from __future__ import annotations
@@ -71,8 +72,13 @@ def make(variant: str):
         networks.LidarEncoder = FlaxConvEncoder  # ActorCritic looks the encoder up at call time
         net = ActorCritic(NetworkConfig())
         return _Patched(net, original)
-    dtype = "bfloat16" if variant.endswith("-bf16") else "float32"
-    return ActorCritic(NetworkConfig(compute_dtype=dtype, conv_impl=variant.removesuffix("-bf16")))
+    base, trunk16 = variant.removesuffix("+trunk16"), variant.endswith("+trunk16")
+    dtype = "bfloat16" if base.endswith("-bf16") else "float32"
+    return ActorCritic(
+        NetworkConfig(
+            compute_dtype=dtype, conv_impl=base.removesuffix("-bf16"), trunk_dtype="bfloat16" if trunk16 else "float32"
+        )
+    )
 
 
 class _Patched:

@@ -39,3 +39,20 @@ def optimized_xla():
     jax.config.update("jax_disable_most_optimizations", False)
     yield
     jax.config.update("jax_disable_most_optimizations", before)
+
+
+@pytest.fixture
+def open_manager():
+    """`checkpoint.manager` for a test: every manager it opens is closed at teardown (closing
+    waits for orbax's saves and ends its threads), however the test ends."""
+    from jaxnav import checkpoint
+
+    opened = []
+
+    def open_(run_dir, *args, **kwargs):
+        opened.append(checkpoint.manager(run_dir, *args, **kwargs))
+        return opened[-1]
+
+    yield open_
+    for mgr in opened:
+        mgr.close()

@@ -65,7 +65,7 @@ def test_stage_switch_reinitialises_exactly_the_actor_output_layer(flat):
     assert int(new.stage) == 1 and float(new.lagrange) == float(state.lagrange)
 
 
-def test_curriculum_run_switches_density_without_recompiling_and_keeps_stage_checkpoints(tmp_path):
+def test_curriculum_run_switches_density_without_recompiling_and_keeps_stage_checkpoints(tmp_path, open_manager):
     cfg = C.load("configs/smoke.yaml", [*TINY, STAGES, "checkpoint_every=1"])
     assert cfg.stage_iterations == [4, 4] and cfg.total_env_steps == 8 * cfg.ppo.batch_size
     # Nothing compiles once training has started: not the stage switch, nor a checkpoint's
@@ -88,7 +88,7 @@ def test_curriculum_run_switches_density_without_recompiling_and_keeps_stage_che
     assert {r["num_obstacles"] for r in rows[:4]} == {5.0} and {r["num_obstacles"] for r in rows[4:]} == {20.0}
     # One compiled chunk served both stages (an AOT executable cannot silently recompile).
     assert {r["chunk_compiles"] for r in rows} == {1}
-    steps = checkpoint.manager(tmp_path / "run").all_steps()
+    steps = open_manager(tmp_path / "run").all_steps()
     assert 4 in steps and 8 in steps  # each stage's final checkpoint
     stage0 = checkpoint.load_policy(tmp_path / "run" / "checkpoints" / "4")
     final = checkpoint.load_policy(tmp_path / "run")

@@ -100,9 +100,9 @@ def test_train_and_policy_io_close_their_checkpoint_managers(tmp_path, tiny_cfg,
     assert opened == []
 
 
-def test_resume_continues_bit_for_bit(tmp_path, tiny_cfg, one_chunk_run, full_run):
+def test_resume_continues_bit_for_bit(tmp_path, tiny_cfg, one_chunk_run, full_run, open_manager):
     copy_run(one_chunk_run, tmp_path / "b")
-    assert checkpoint.manager(tmp_path / "b").latest_step() == 2
+    assert open_manager(tmp_path / "b").latest_step() == 2
     train(tiny_cfg, tmp_path / "b", resume=True, quiet=True)
     ma, mb = assert_same_run(full_run, tmp_path / "b")
     assert [r["iteration"] for r in mb] == [1, 2, 3, 4, 5, 6]
@@ -118,7 +118,7 @@ def test_resume_continues_bit_for_bit(tmp_path, tiny_cfg, one_chunk_run, full_ru
     ]
     assert all(0 < c["compute_s"] and 0 < c["compute_s"] + c["gap_s"] <= c["wall_s"] for c in chunks)
     # The whole train state round-trips, not just the params.
-    mgr = checkpoint.manager(full_run)
+    mgr = open_manager(full_run)
     from jaxnav.train import build_program
 
     like = jax.jit(build_program(tiny_cfg).init)(jax.random.key(1))
@@ -155,17 +155,17 @@ def test_state_like_traces_the_shapes_and_shardings_init_returns(tiny_cfg):
     check_state_like(tiny_cfg)
 
 
-def test_checkpoint_every_skips_saves_but_never_the_last_chunk_of_a_call(tmp_path, tiny_cfg):
+def test_checkpoint_every_skips_saves_but_never_the_last_chunk_of_a_call(tmp_path, tiny_cfg, open_manager):
     cfg = C.load("configs/smoke.yaml", [*TINY, "checkpoint_every=2"])
     run = tmp_path / "r"
     train(cfg, run, quiet=True, max_chunks=1)  # not due after one chunk, but the call stops there
-    assert checkpoint.manager(run).all_steps() == [2]
+    assert open_manager(run).all_steps() == [2]
     train(cfg, run, resume=True, quiet=True)  # iteration 4 is skipped, 6 is due (and the end)
-    assert sorted(checkpoint.manager(run).all_steps()) == [2, 6]
+    assert sorted(open_manager(run).all_steps()) == [2, 6]
     assert [r["iteration"] for r in read_metrics(run)] == [1, 2, 3, 4, 5, 6]
 
 
-def test_exported_learner_warm_resumes_with_the_same_learner(tmp_path, tiny_cfg, one_chunk_run):
+def test_exported_learner_warm_resumes_with_the_same_learner(tmp_path, tiny_cfg, one_chunk_run, open_manager):
     """export_policy(learner=True) drops the env state; --resume on it restores params, Adam
     moments, lambda, rng, iteration and stage exactly, draws fresh envs, and trains on."""
     from jaxnav.train import build_program
@@ -174,11 +174,11 @@ def test_exported_learner_warm_resumes_with_the_same_learner(tmp_path, tiny_cfg,
     size = lambda d: sum(f.stat().st_size for f in d.rglob("*") if f.is_file())  # noqa: E731
     src = one_chunk_run / "checkpoints" / "2"
     assert size(dst) < size(src) - size(src / "state") / 2
-    mgr = checkpoint.manager(dst)
+    mgr = open_manager(dst)
     assert not checkpoint.has_item(mgr, 2, "state") and checkpoint.has_item(mgr, 2, "learner")
     prog = build_program(tiny_cfg)
     like = jax.jit(prog.init)(jax.random.key(7))
-    full, _ = checkpoint.restore(checkpoint.manager(one_chunk_run), like)
+    full, _ = checkpoint.restore(open_manager(one_chunk_run), like)
     warm = checkpoint.restore_learner(mgr, like)
     for f in checkpoint.LEARNER_FIELDS:
         a, b = (checkpoint._to_saveable(getattr(s, f)) for s in (warm, full))  # keys as data
@@ -189,35 +189,35 @@ def test_exported_learner_warm_resumes_with_the_same_learner(tmp_path, tiny_cfg,
     (dst / "metrics.jsonl").write_text((one_chunk_run / "metrics.jsonl").read_text())
     train(tiny_cfg, dst, resume=True, quiet=True)
     assert [r["iteration"] for r in read_metrics(dst)] == [1, 2, 3, 4, 5, 6]
-    assert checkpoint.manager(dst).latest_step() == 6
+    assert open_manager(dst).latest_step() == 6
     assert not leaves_equal(checkpoint.load_policy(dst).params, full.params)
     with pytest.raises(FileNotFoundError, match="no learner state"):
         checkpoint.export_policy(checkpoint.export_policy(one_chunk_run, tmp_path / "p"), tmp_path / "q", learner=True)
 
 
-def test_a_background_save_survives_the_state_being_freed(tmp_path, tiny_cfg, one_chunk_run):
+def test_a_background_save_survives_the_state_being_freed(tmp_path, tiny_cfg, one_chunk_run, open_manager):
     """The training loop donates the state to the next chunk while its checkpoint is written
     (save(wait=False)): freeing every device buffer right after save returns must not change
     the files."""
     from jaxnav.train import build_program
 
     like = jax.jit(build_program(tiny_cfg).init)(jax.random.key(1))
-    state, _ = checkpoint.restore(checkpoint.manager(one_chunk_run), like)
+    state, _ = checkpoint.restore(open_manager(one_chunk_run), like)
     expected = jax.device_get(checkpoint._to_saveable(state))
-    mgr = checkpoint.manager(tmp_path / "run")
+    mgr = open_manager(tmp_path / "run")
     checkpoint.write_config(tmp_path / "run", tiny_cfg)
     checkpoint.save(mgr, 2, state, tiny_cfg, wait=False)
     for x in jax.tree.leaves(state):
         x.delete()  # what donation does to the buffers
     assert all(x.is_deleted() for x in jax.tree.leaves(state))
     mgr.wait_until_finished()
-    restored, saved_cfg = checkpoint.restore(checkpoint.manager(tmp_path / "run"), like)
+    restored, saved_cfg = checkpoint.restore(open_manager(tmp_path / "run"), like)
     assert leaves_equal(checkpoint._to_saveable(restored), expected)
     assert saved_cfg == C.to_dict(tiny_cfg)
     assert leaves_equal(checkpoint.load_policy(tmp_path / "run").params, restored.params)
 
 
-def test_checkpoints_are_packed_and_leaf_by_leaf_ones_still_restore(tmp_path, tiny_cfg, one_chunk_run):
+def test_checkpoints_are_packed_and_leaf_by_leaf_ones_still_restore(tmp_path, tiny_cfg, one_chunk_run, open_manager):
     """`state` and `learner` are saved as one array per dtype (orbax's cost is per array); a
     checkpoint written leaf by leaf, as before, restores to the same state and learner."""
     import orbax.checkpoint as ocp
@@ -225,7 +225,7 @@ def test_checkpoints_are_packed_and_leaf_by_leaf_ones_still_restore(tmp_path, ti
     from jaxnav.train import build_program
 
     like = jax.jit(build_program(tiny_cfg).init)(jax.random.key(1))
-    mgr = checkpoint.manager(one_chunk_run)
+    mgr = open_manager(one_chunk_run)
     state, saved_cfg = checkpoint.restore(mgr, like)
     for item, tree in (("state", state), ("learner", checkpoint._learner(state))):
         keys = checkpoint._saved(mgr, 2, item).tree
@@ -237,7 +237,7 @@ def test_checkpoints_are_packed_and_leaf_by_leaf_ones_still_restore(tmp_path, ti
     with pytest.raises(ConfigError, match=r"checkpoint 2 \(state\) does not match .* leaves differ"):
         checkpoint.restore(mgr, flat_params)
 
-    old = checkpoint.manager(tmp_path / "old")
+    old = open_manager(tmp_path / "old")
     old.save(
         2,
         args=ocp.args.Composite(
@@ -257,7 +257,7 @@ def test_checkpoints_are_packed_and_leaf_by_leaf_ones_still_restore(tmp_path, ti
     )
 
 
-def test_a_flat_optimizer_state_round_trips_and_the_other_layout_is_refused(tmp_path, tiny_cfg):
+def test_a_flat_optimizer_state_round_trips_and_the_other_layout_is_refused(tmp_path, tiny_cfg, open_manager):
     """configs/paper.yaml runs Adam on one raveled vector: its state must save, restore and warm
     resume, and a run of the other layout must get a clear error, not a scrambled state."""
     from jaxnav.train import build_program
@@ -268,7 +268,7 @@ def test_a_flat_optimizer_state_round_trips_and_the_other_layout_is_refused(tmp_
     assert any(x.shape == (n_params,) for x in jax.tree.leaves(like.opt_state))  # moments: one vector
     moments = jax.tree.map(lambda x: x + jnp.arange(x.size, dtype=x.dtype).reshape(x.shape), like.opt_state)
     state = like.replace(opt_state=moments)
-    mgr = checkpoint.manager(tmp_path / "flat")
+    mgr = open_manager(tmp_path / "flat")
     checkpoint.save(mgr, 3, state, flat_cfg)
     restored, saved_cfg = checkpoint.restore(mgr, like)
     assert saved_cfg["ppo"]["flat_optimizer"] is True
@@ -369,7 +369,9 @@ def test_init_from_starts_a_new_run_from_trained_params(tmp_path, one_chunk_run)
     )
 
 
-def test_nan_stops_training_and_keeps_the_last_good_checkpoint(tmp_path, one_chunk_run, monkeypatch, capsys):
+def test_nan_stops_training_and_keeps_the_last_good_checkpoint(
+    tmp_path, one_chunk_run, monkeypatch, capsys, open_manager
+):
     copy_run(one_chunk_run, tmp_path / "r")
     from jaxnav.agents import safe_ppo
 
@@ -384,7 +386,7 @@ def test_nan_stops_training_and_keeps_the_last_good_checkpoint(tmp_path, one_chu
     assert code == 3
     err = capsys.readouterr().err
     assert "non-finite" in err and "checkpoints/2" in err
-    assert checkpoint.manager(tmp_path / "r").latest_step() == 2
+    assert open_manager(tmp_path / "r").latest_step() == 2
     assert all(r["iteration"] <= 2 for r in read_metrics(tmp_path / "r"))
 
 
@@ -402,7 +404,9 @@ def _host_metrics_failing_on_call(monkeypatch, k: int, fail) -> None:
     monkeypatch.setattr(train_mod, "_host_metrics", wrapped)
 
 
-def test_nan_after_a_good_chunk_in_the_same_call_keeps_that_chunk(tmp_path, tiny_cfg, one_chunk_run, monkeypatch):
+def test_nan_after_a_good_chunk_in_the_same_call_keeps_that_chunk(
+    tmp_path, tiny_cfg, one_chunk_run, monkeypatch, open_manager
+):
     """The good chunk's rows and checkpoint are still pending (written while the next chunk runs)
     when the next one comes back non-finite: both are kept, and the message names that checkpoint."""
     copy_run(one_chunk_run, tmp_path / "r")
@@ -410,11 +414,13 @@ def test_nan_after_a_good_chunk_in_the_same_call_keeps_that_chunk(tmp_path, tiny
     _host_metrics_failing_on_call(monkeypatch, 2, nan_rows)
     with pytest.raises(FloatingPointError, match=r"iteration 5: .*checkpoints/4"):
         train(tiny_cfg, tmp_path / "r", resume=True, quiet=True)
-    assert checkpoint.manager(tmp_path / "r").latest_step() == 4
+    assert open_manager(tmp_path / "r").latest_step() == 4
     assert [r["iteration"] for r in read_metrics(tmp_path / "r")] == [1, 2, 3, 4]
 
 
-def test_an_interrupt_while_a_chunk_runs_keeps_the_chunk_before_it(tmp_path, tiny_cfg, one_chunk_run, monkeypatch):
+def test_an_interrupt_while_a_chunk_runs_keeps_the_chunk_before_it(
+    tmp_path, tiny_cfg, one_chunk_run, monkeypatch, open_manager
+):
     copy_run(one_chunk_run, tmp_path / "r")
 
     def interrupt(rows):
@@ -423,7 +429,7 @@ def test_an_interrupt_while_a_chunk_runs_keeps_the_chunk_before_it(tmp_path, tin
     _host_metrics_failing_on_call(monkeypatch, 2, interrupt)
     with pytest.raises(KeyboardInterrupt):
         train(tiny_cfg, tmp_path / "r", resume=True, quiet=True)
-    assert checkpoint.manager(tmp_path / "r").latest_step() == 4
+    assert open_manager(tmp_path / "r").latest_step() == 4
     assert [r["iteration"] for r in read_metrics(tmp_path / "r")] == [1, 2, 3, 4]
     train(tiny_cfg, tmp_path / "r", resume=True, quiet=True)  # and the run goes on from there
     assert [r["iteration"] for r in read_metrics(tmp_path / "r")] == [1, 2, 3, 4, 5, 6]
@@ -505,7 +511,7 @@ assert all(np.array_equal(x, y) for x, y in zip(jax.tree.leaves(a), jax.tree.lea
 
 
 @pytest.mark.slow  # three runs compiled for two CPU "devices": about 1.5 minutes
-def test_training_on_two_devices_runs_every_chunk_and_resumes_bit_for_bit(tmp_path):
+def test_training_on_two_devices_runs_every_chunk_and_resumes_bit_for_bit(tmp_path, open_manager):
     from helpers import run_on_two_cpu_devices
 
     r = run_on_two_cpu_devices(inspect.getsource(check_state_like) + TWO_DEVICE_RUN, str(tmp_path))
@@ -517,8 +523,8 @@ def test_training_on_two_devices_runs_every_chunk_and_resumes_bit_for_bit(tmp_pa
     run = tmp_path / "full"
     cfg = checkpoint.read_config(run)
     like = jax.jit(build_program(cfg).init)(jax.random.key(3))
-    state, _ = checkpoint.restore(checkpoint.manager(run), like)
-    warm = checkpoint.restore_learner(checkpoint.manager(run), like)
+    state, _ = checkpoint.restore(open_manager(run), like)
+    warm = checkpoint.restore_learner(open_manager(run), like)
     assert leaves_equal(state.params, checkpoint.load_policy(run).params)
     assert leaves_equal(warm.opt_state, state.opt_state) and int(warm.iteration) == int(state.iteration) > 0
     train(cfg, checkpoint.export_policy(run, tmp_path / "carry", learner=True), resume=True, quiet=True)

@@ -49,7 +49,6 @@ timeout 85 $TT --json "$OUT/tt_${NAME}_2.json" $CAND
 say "A/Bs done"
 [ -n "$NOPROF" ] && exit 0
 PROF="python -m benchmarks.profile_kernels --config configs/paper.yaml --iterations 2"
-# PROF_DEFAULT=1 profiles the paper config as shipped instead of the candidate.
 pname=$NAME pcand=$CAND
 [ -n "$PROF_DEFAULT" ] && pname=default pcand=
 XLA_FLAGS=--xla_gpu_enable_command_buffer= timeout 120 $PROF --top 45 --json "$OUT/prof_${pname}_nocmdbuf.json" \

@@ -72,13 +72,14 @@ def make(variant: str):
         networks.LidarEncoder = FlaxConvEncoder  # ActorCritic looks the encoder up at call time
         net = ActorCritic(NetworkConfig())
         return _Patched(net, original)
-    base, trunk16 = variant.removesuffix("+trunk16"), variant.endswith("+trunk16")
-    dtype = "bfloat16" if base.endswith("-bf16") else "float32"
-    return ActorCritic(
-        NetworkConfig(
-            compute_dtype=dtype, conv_impl=base.removesuffix("-bf16"), trunk_dtype="bfloat16" if trunk16 else "float32"
-        )
+    base = variant.removesuffix("+trunk16")
+    dtype = lambda low: "bfloat16" if low else "float32"  # noqa: E731
+    cfg = NetworkConfig(
+        compute_dtype=dtype(base.endswith("-bf16")),
+        conv_impl=base.removesuffix("-bf16"),
+        trunk_dtype=dtype(base != variant),
     )
+    return ActorCritic(cfg)
 
 
 class _Patched:

@@ -10,8 +10,7 @@ over azimuth patches with a kernel-built structured weight), `hybrid` / `hybrid-
 standard convs, shifted depthwise convs), `bmm_cm` / `bmm_cm-bf16` (folded standard convs, the
 separable layers channel-major, each depthwise conv a batched matmul per channel), `flax-conv`
 (flax nn.Conv with feature_group_count for the depthwise layers), `mlp` (an MLP of about the same
-parameter count: the ceiling). A `+trunk16` suffix (e.g. `bmm_cm-bf16+trunk16`) adds
-`network.trunk_dtype=bfloat16`. A variant named twice is timed twice (run-to-run spread).
+parameter count: the ceiling). A variant named twice is timed twice (run-to-run spread).
 """
 
 from __future__ import annotations
@@ -72,13 +71,8 @@ def make(variant: str):
         networks.LidarEncoder = FlaxConvEncoder  # ActorCritic looks the encoder up at call time
         net = ActorCritic(NetworkConfig())
         return _Patched(net, original)
-    base = variant.removesuffix("+trunk16")
-    dtype = lambda low: "bfloat16" if low else "float32"  # noqa: E731
-    cfg = NetworkConfig(
-        compute_dtype=dtype(base.endswith("-bf16")),
-        conv_impl=base.removesuffix("-bf16"),
-        trunk_dtype=dtype(base != variant),
-    )
+    bf16 = variant.endswith("-bf16")
+    cfg = NetworkConfig(compute_dtype="bfloat16" if bf16 else "float32", conv_impl=variant.removesuffix("-bf16"))
     return ActorCritic(cfg)
 
 

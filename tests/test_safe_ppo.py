@@ -1,4 +1,3 @@
-import dataclasses
 import functools
 import textwrap
 from pathlib import Path
@@ -250,35 +249,6 @@ def test_the_paper_network_with_jax_elu_has_the_same_gradient_and_keeps_more(mon
     assert ours_bytes < 0.85 * theirs_bytes, (ours_bytes, theirs_bytes)
 
 
-def test_a_bfloat16_trunk_keeps_params_and_heads_float32_and_changes_little():
-    """`trunk_dtype=bfloat16` runs the state embedding and trunk matmuls in bfloat16 (seen in the
-    jaxpr), keeps the same float32 parameter tree, float32 head outputs, and the outputs of the
-    float32 network with the same params to bfloat16 precision."""
-    base = NetworkConfig(conv_impl="bmm_cm", compute_dtype="bfloat16")
-    low = dataclasses.replace(base, trunk_dtype="bfloat16")
-    (net32, init32), (net16, init16) = make_network(base), make_network(low)
-    p32, p16 = init32(jax.random.key(0)), init16(jax.random.key(0))
-    assert jax.tree.structure(p32) == jax.tree.structure(p16)
-    for a, b in zip(jax.tree.leaves(p32), jax.tree.leaves(p16), strict=True):
-        assert a.dtype == b.dtype == jnp.float32
-        np.testing.assert_array_equal(a, b)
-    obs = jax.random.uniform(jax.random.key(1), (64, 157))
-    (d32, v32, c32), (d16, v16, c16) = net32.apply({"params": p32}, obs), net16.apply({"params": p32}, obs)
-    for x in (d16.alpha, d16.beta, v16, c16):
-        assert x.dtype == jnp.float32
-    np.testing.assert_allclose(v16, v32, rtol=0.05, atol=0.05)
-    np.testing.assert_allclose(c16, c32, rtol=0.05, atol=0.05)
-    np.testing.assert_allclose(d16.alpha, d32.alpha, rtol=0.01)
-    assert not np.array_equal(v16, v32)  # it did compute differently
-
-    def dot_dtypes(net):
-        jaxpr = jax.make_jaxpr(lambda o: net.apply({"params": p32}, o))(obs)
-        return [str(e.invars[0].aval.dtype) for e in jaxpr.eqns if e.primitive.name == "dot_general"]
-
-    n_low = 1 + len(base.trunk)  # state_embed + trunk layers
-    assert dot_dtypes(net16).count("bfloat16") == dot_dtypes(net32).count("bfloat16") + n_low
-
-
 def test_encoder_dense_is_flax_dense_with_the_same_params():
     """The encoder's own `Dense` initialises and computes as `nn.Dense`."""
     import flax.linen as nn
@@ -303,8 +273,10 @@ def test_removed_network_options_load_only_at_the_value_that_still_runs():
     from jaxnav.configlib import ConfigError
 
     old = {"conv_impl": "hybrid", "bias_grad": "autodiff", "layout": "nhwc", "grad_barrier": False}
+    old["trunk_dtype"] = "float32"  # saved since session 68, removed in session 70
     assert from_dict({"network": old}).network == NetworkConfig(conv_impl="hybrid")
-    for key, value in (("bias_grad", "gemm"), ("layout", "wchn"), ("grad_barrier", True)):
+    retired = (("bias_grad", "gemm"), ("layout", "wchn"), ("grad_barrier", True), ("trunk_dtype", "bfloat16"))
+    for key, value in retired:
         with pytest.raises(ConfigError, match=rf"network\.{key}={value!r}: the option was removed"):
             from_dict({"network": {key: value}})
     with pytest.raises(ConfigError, match=r"conv_impl='dense' is not allowed"):

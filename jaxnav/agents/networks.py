@@ -51,10 +51,6 @@ class NetworkConfig:
     # drone; 3 halves the command noise (std of a: 0.38) and still explores.
     beta_init: float = param(3.0, lo=1.0, lo_open=True)
     compute_dtype: str = param("float32", choices=("float32", "bfloat16"), doc="matmul/conv dtype; params stay f32")
-    # The state embedding and the trunk (the heads stay float32: their outputs are the Beta's
-    # parameters and the values). A GPU candidate: their float32 activations are a few ms of an
-    # iteration's memory traffic (RESULTS.md, session 68).
-    trunk_dtype: str = param("float32", choices=("float32", "bfloat16"), doc="state-embed/trunk matmul dtype")
     activation: str = param("elu", choices=("elu", "relu", "tanh", "silu"))
     # Same parameters, same function, three lowerings: "shifted" (im2col over both axes,
     # depthwise as shifted multiply-adds), "folded" (elevation folded into channels: every layer
@@ -77,7 +73,12 @@ class NetworkConfig:
     # Options since removed (GPU-rejected lowerings), each with the one value that meant what the
     # network does now: `configlib.from_dict` drops a key at that value, so that runs saved with
     # it (checkpoints/paper_full_s3 on) still load, and refuses any other.
-    RETIRED: ClassVar[dict[str, Any]] = {"bias_grad": "autodiff", "layout": "nhwc", "grad_barrier": False}
+    RETIRED: ClassVar[dict[str, Any]] = {
+        "bias_grad": "autodiff",
+        "layout": "nhwc",
+        "grad_barrier": False,
+        "trunk_dtype": "float32",
+    }
 
     def __post_init__(self) -> None:
         validate(self)
@@ -322,13 +323,12 @@ def shared_torso(cfg: NetworkConfig, obs: jax.Array, num_azimuth: int = 36, num_
     act = ACTIVATIONS[cfg.activation]
     proprio = obs[..., :13]
     scan = obs[..., 13:].reshape(*obs.shape[:-1], num_azimuth, num_elevation)
-    dt = jnp.dtype(cfg.trunk_dtype)
     lidar = LidarEncoder(cfg, name="encoder")(scan)
-    state = nn.Dense(cfg.state_dim, dtype=dt, name="state_embed")(proprio)
-    h = jnp.concatenate([lidar.astype(dt), act(state)], axis=-1)
+    state = nn.Dense(cfg.state_dim, name="state_embed")(proprio)
+    h = jnp.concatenate([lidar, act(state)], axis=-1)
     for i, width in enumerate(cfg.trunk):
-        h = act(nn.Dense(width, dtype=dt, kernel_init=nn.initializers.orthogonal(np.sqrt(2)), name=f"trunk{i}")(h))
-    return h.astype(jnp.float32)
+        h = act(nn.Dense(width, kernel_init=nn.initializers.orthogonal(np.sqrt(2)), name=f"trunk{i}")(h))
+    return h
 
 
 class ActorCritic(nn.Module):

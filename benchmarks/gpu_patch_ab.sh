@@ -10,7 +10,8 @@
 # for the candidate's runs, and left as committed at the end.
 #   PATCH=benchmarks/candidates/act_after_layout.patch bash benchmarks/gpu_patch_ab.sh
 # UPD_ARGS and TT_ARGS replace the two benchmarks' arguments (small sizes to try it on a CPU).
-# About 250 s on a GPU (timeouts: 4 x 60 + 4 x 80 s).
+# TT=0 skips part 2 (a screen: the update alone). About 250 s on a GPU, 100 s with TT=0 (timeouts:
+# 4 x 60 + 4 x 80 s).
 set -o pipefail
 : "${PATCH:?set PATCH to a patch file of the candidate}"
 OUT=${OUT:-/tmp/jaxnav_out}
@@ -36,6 +37,7 @@ for v in base cand base cand; do
   stamp "upd_${n}_$v"
 done
 export JAX_COMPILATION_CACHE_DIR=${JAX_COMPILATION_CACHE_DIR:-/tmp/jaxnav_jit_cache}
+[ "${TT:-1}" = 0 ] && { use base; exit 0; }
 for v in cand base cand base; do
   n=$((n + 1)); use $v; echo "== training, $v ($n)"
   # shellcheck disable=SC2086

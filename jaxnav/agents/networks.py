@@ -70,7 +70,7 @@ class NetworkConfig:
     encoder: str = param("conv", choices=("conv", "mlp"))
     mlp_hidden: int = param(336, lo=1, hi=8192, doc="hidden width of the mlp encoder")
 
-    # Options since removed (GPU-rejected lowerings), each with the one value that meant what the
+    # Options since removed (rejected on a GPU), each with the one value that meant what the
     # network does now: `configlib.from_dict` drops a key at that value, so that runs saved with
     # it (checkpoints/paper_full_s3 on) still load, and refuses any other.
     RETIRED: ClassVar[dict[str, Any]] = {

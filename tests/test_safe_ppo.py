@@ -272,8 +272,13 @@ def test_removed_network_options_load_only_at_the_value_that_still_runs():
     from jaxnav.config import from_dict
     from jaxnav.configlib import ConfigError
 
-    old = {"conv_impl": "hybrid", "bias_grad": "autodiff", "layout": "nhwc", "grad_barrier": False}
-    old["trunk_dtype"] = "float32"  # saved since session 68, removed in session 70
+    old = {
+        "conv_impl": "hybrid",
+        "bias_grad": "autodiff",
+        "layout": "nhwc",
+        "grad_barrier": False,
+        "trunk_dtype": "float32",
+    }
     assert from_dict({"network": old}).network == NetworkConfig(conv_impl="hybrid")
     retired = (("bias_grad", "gemm"), ("layout", "wchn"), ("grad_barrier", True), ("trunk_dtype", "bfloat16"))
     for key, value in retired:

@@ -9,7 +9,10 @@
 #    compiles cold, the others mostly load from the persistent cache).
 # The tree is the committed one (`git checkout -- jaxnav` between runs), with the patch applied
 # for the candidate's runs, and left as committed at the end.
-#   PATCH=benchmarks/candidates/act_after_layout.patch bash benchmarks/gpu_patch_ab.sh
+#   PATCH=benchmarks/candidates/NAME.patch bash benchmarks/gpu_patch_ab.sh
+# Each run's JSON goes to $RUNS, and after every run `benchmarks.ab_summary` rewrites $OUT/ab.json
+# (all runs so far, each part's means and candidate / base ratios) and prints the table at the
+# end: the device returns only about 8 files from $OUT (a run that wrote nine lost one, session 71).
 # UPD_ARGS and TT_ARGS replace the two benchmarks' arguments (small sizes to try it on a CPU).
 # TT=0 skips part 2 (a screen: the update alone). About 250 s on a GPU, 100 s with TT=0 (timeouts:
 # 4 x 60 + 130 + 3 x 80 s).
@@ -18,7 +21,9 @@ set -o pipefail
 OUT=${OUT:-/tmp/jaxnav_out}
 UPD_ARGS=${UPD_ARGS:---variants bmm_cm-bf16}
 TT_ARGS=${TT_ARGS:---config configs/paper.yaml --iterations 3 --reps 3}
+RUNS=${RUNS:-/tmp/jaxnav_ab_runs}
 mkdir -p "$OUT"
+rm -rf "$RUNS" && mkdir -p "$RUNS"
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader 2>/dev/null
 git log --oneline -1
 git diff --quiet -- jaxnav || { echo "jaxnav/ has uncommitted changes: commit them first"; exit 1; }
@@ -35,8 +40,9 @@ ab() {
     if [ "$v" = cand ]; then git apply "$PATCH" || exit 1; git diff --shortstat -- jaxnav; fi
     echo "== $name, $v ($n)"
     # shellcheck disable=SC2086
-    timeout "$limit" python -m "$bench" $args --json "$OUT/${name}_${n}_$v.json"
+    timeout "$limit" python -m "$bench" $args --json "$RUNS/${name}_${n}_$v.json"
     echo "[s] ${name}_${n}_$v $(($(date +%s) - t0))"
+    python -m benchmarks.ab_summary "$RUNS" --json "$OUT/ab.json" --quiet
     limit=$next
   done
 }
@@ -47,3 +53,5 @@ if [ "${TT:-1}" != 0 ]; then
   ab tt "cand base cand base" 130 80 benchmarks.train_throughput "$TT_ARGS"
 fi
 git checkout -q -- jaxnav
+echo "== candidate / base (means; pairs: each side-by-side pair of runs)"
+python -m benchmarks.ab_summary "$RUNS" --json "$OUT/ab.json"

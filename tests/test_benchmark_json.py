@@ -37,3 +37,20 @@ def test_compile_time_writes_its_json_with_the_flags(tmp_path):
     assert result["xla_flags"] == "--xla_cpu_enable_fast_math=false"
     (row,) = result["rows"]
     assert row["chunk_compile_s"] > 0 and row["steps_per_s"] > 0 and row["iterations"] == 1
+
+
+def test_ab_summary_pairs_runs_side_by_side_and_ratios_the_means(tmp_path):
+    from benchmarks.ab_summary import load_runs, summarise
+
+    # Training alternates cand, base, cand, base; run 10 must sort after run 9, not after run 1.
+    rates = {"tt_7_cand": 3.0, "tt_8_base": 2.0, "tt_9_cand": 4.0, "tt_10_base": 5.0}
+    for name, rate in rates.items():
+        write_json(str(tmp_path / f"{name}.json"), rows=[{"steps_per_s": rate, "num_envs": 8}])
+    write_json(str(tmp_path / "upd_1_base.json"), rows=[{"upd_samples_per_s": 10.0, "fwd_samples_per_s": 1.0}])
+    (tmp_path / "log.txt").write_text("not a run")
+    runs = load_runs(tmp_path)
+    assert [(r["part"], r["n"]) for r in runs] == [("upd", 1), ("tt", 7), ("tt", 8), ("tt", 9), ("tt", 10)]
+    (tt,) = summarise(runs)  # the update part has no candidate run, so no ratio
+    assert tt["metric"] == "steps_per_s" and tt["base"] == [2.0, 5.0] and tt["cand"] == [3.0, 4.0]
+    assert tt["ratio"] == pytest.approx(3.5 / 3.5)
+    assert tt["pair_ratios"] == pytest.approx([3.0 / 2.0, 4.0 / 5.0])

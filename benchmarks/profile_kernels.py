@@ -10,6 +10,13 @@ split into forward and backward (`transpose(...)` in the op name), and to the pa
 iteration #5 asks for (`part`: the update's network, the rollout's, MJX physics, LiDAR, ...).
 Also reports how many kernels an iteration launches and how much of the wall-clock the device
 is busy: a program of many tiny kernels is bound by launches and gaps, not by FLOPs or bytes.
+
+And, kernel by kernel, the bytes its HLO instruction names (its operands and its result) against
+the time it took: the card's copy bandwidth (measured in the same process, `--bandwidth-mb`) turns
+the bytes into the least time they need, and what a kernel takes beyond that is time its bytes do
+not explain (`excess_ms`). The bytes are an upper bound (a fusion that reads a slice of an operand
+is charged the whole operand), so the excess is a lower bound: the kernels at the top of that
+table are where the time goes that moving data cannot account for.
 """
 
 from __future__ import annotations
@@ -23,8 +30,10 @@ import tempfile
 import time
 
 import jax
+import jax.numpy as jnp
+import numpy as np
 
-from benchmarks.common import device_name, print_table, versions, write_json
+from benchmarks.common import compile_and_time, device_name, median, print_table, versions, write_json
 from jaxnav import config as config_lib
 from jaxnav.train import build_program
 
@@ -32,6 +41,11 @@ _INSTR = re.compile(r"^\s*(?:ROOT )?%?([\w.\-]+) = .*?metadata=\{([^}]*)\}", re.
 _OP_NAME = re.compile(r'op_name="([^"]*)"')
 _FRAME_ID = re.compile(r"stack_frame_id=(\d+)")
 _TABLE_ROW = re.compile(r"^(\d+) (.*)$")
+# An instruction: name, result shape (an array or a tuple of them), opcode, operand list.
+_DEF = re.compile(r"^[ \t]*(?:ROOT )?%?([\w.\-]+) = (\([^()\n]*\)|\S+) ([\w\-]+)\(([^()\n]*)\)", re.M)
+_ARRAY = re.compile(r"\b([a-z]+\d*(?:e\d+m\d+\w*)?)\[([\d,]*)\]")
+_BITS = {"pred": 8, "s4": 4, "u4": 4, "s8": 8, "u8": 8, "s16": 16, "u16": 16, "f16": 16, "bf16": 16}
+_BITS |= {"s32": 32, "u32": 32, "f32": 32, "s64": 64, "u64": 64, "f64": 64, "c64": 64, "c128": 128}
 
 
 def _table(hlo_text: str, title: str) -> dict[int, str]:
@@ -68,6 +82,38 @@ def hlo_sources(hlo_text: str) -> dict[str, tuple[str, str, str]]:
         where, path = locs.get(frames.get(int(fid.group(1)), -1), ("?:?", "?")) if fid else ("?:?", "?")
         out[name] = (op.group(1) if op else "?", where, path)
     return out
+
+
+def shape_bytes(shape: str) -> int:
+    """Bytes of an HLO shape string such as 'bf16[32768,64]{1,0}' or a tuple of them
+    (8-bit floats and other unlisted element types count 1 byte an element)."""
+    total = 0
+    for dtype, dims in _ARRAY.findall(shape):
+        n = int(np.prod([int(d) for d in dims.split(",") if d])) if dims else 1
+        total += n * _BITS.get(dtype, 8) // 8
+    return total
+
+
+def hlo_bytes(hlo_text: str) -> dict[str, int]:
+    """Instruction name -> bytes of its operands and result, for every instruction of a
+    compiled module (names are unique across its computations). A custom call's tuple result
+    counts only its first element: cuBLAS returns its scratch workspace beside the product."""
+    shapes = {name: shape for name, shape, _, _ in _DEF.findall(hlo_text)}
+    out = {}
+    for name, shape, opcode, operands in _DEF.findall(hlo_text):
+        if opcode == "custom-call" and shape.startswith("("):
+            shape = _ARRAY.search(shape).group(0)
+        reads = sum(shape_bytes(shapes.get(o, "")) for o in re.findall(r"%([\w.\-]+)", operands))
+        out[name] = shape_bytes(shape) + reads
+    return out
+
+
+def copy_bandwidth(megabytes: int, reps: int = 5) -> float:
+    """Bytes/s of a jitted elementwise pass over a bfloat16 array of `megabytes` (read once,
+    written once): the bandwidth a memory-bound kernel can reach on this device."""
+    x = jnp.ones((megabytes * 2**19,), jnp.bfloat16)
+    _, times = compile_and_time(lambda a: a * 2, (x,), reps)
+    return 2 * x.nbytes / median(times)
 
 
 def part(path: str, op_name: str) -> str:
@@ -156,6 +202,7 @@ def main() -> None:
     p.add_argument("--config", default="configs/paper.yaml")
     p.add_argument("--iterations", type=int, default=2)
     p.add_argument("--top", type=int, default=30)
+    p.add_argument("--bandwidth-mb", type=int, default=1024, help="array size of the bandwidth probe")
     p.add_argument("--json", default=None)
     p.add_argument("overrides", nargs="*")
     args = p.parse_args()
@@ -167,6 +214,7 @@ def main() -> None:
     compiled = jax.jit(lambda s: prog.run(s, args.iterations)).lower(state).compile()
     print(f"compile {time.perf_counter() - t0:.1f} s")
     sources = hlo_sources(compiled.as_text())
+    nbytes = hlo_bytes(compiled.as_text())
     jax.block_until_ready(compiled(state))  # warm-up
     trace_dir = tempfile.mkdtemp(prefix="jaxnav_trace_")
     jax.profiler.start_trace(trace_dir)
@@ -181,6 +229,7 @@ def main() -> None:
     by_line: dict[tuple[str, str, str], list[float]] = collections.defaultdict(lambda: [0.0, 0, ""])
     by_file: dict[tuple[str, str], float] = collections.defaultdict(float)
     by_part: dict[str, float] = collections.defaultdict(float)
+    by_instr: dict[str, list[float]] = collections.defaultdict(lambda: [0.0, 0])
     unmatched: collections.Counter = collections.Counter()
     graph_ns = 0.0  # kernels inside a CUDA graph: named for the graph, so never matched
     if not events:
@@ -197,6 +246,8 @@ def main() -> None:
         row[1] += 1
         row[2] = row[2] or op_name
         by_file[(where.split(":")[0], phase)] += d
+        by_instr[op][0] += d
+        by_instr[op][1] += 1
         by_part[part(path, op_name)] += d
     ms = 1e-6 / n_it  # ns over the traced call -> ms per iteration
     summary = dict(
@@ -238,6 +289,40 @@ def main() -> None:
     )
     print(f"\ntop {args.top} source lines by kernel time per iteration")
     print_table(line_rows[: args.top], ["line", "phase", "ms", "share", "kernels", "scope"])
+
+    bandwidth = copy_bandwidth(args.bandwidth_mb)
+    kernel_rows = []
+    for op, (d, count) in by_instr.items():
+        op_name, where, path = sources.get(op, ("?", "?", "?"))
+        b = nbytes.get(op)
+        row = dict(kernel=op, line=where, part=part(path, op_name), ms=d * ms, calls=count / n_it)
+        if b is not None:
+            row |= dict(mb_per_call=b / 1e6, gb_per_s=b * count / d if d else None)
+            row["excess_ms"] = row["ms"] - 1e3 * b * row["calls"] / bandwidth
+        kernel_rows.append(row)
+    kernel_rows.sort(key=lambda r: -r.get("excess_ms", r["ms"]))
+    named = [r for r in kernel_rows if "mb_per_call" in r]
+    # Each kernel's time, capped at what its bytes need: overcounted bytes explain no more than
+    # the kernel's own time, so the rest is a lower bound on the time bytes do not explain.
+    explained = sum(r["ms"] - max(r["excess_ms"], 0.0) for r in named)
+    unexplained = summary["kernel_ms_per_iteration"] - explained
+    print(
+        f"\ncopy bandwidth {bandwidth / 1e9:,.0f} GB/s: at that rate the kernels' bytes explain at most"
+        f" {explained:.1f} ms of the {summary['kernel_ms_per_iteration']:.1f} ms of kernel time per"
+        f" iteration, leaving at least {unexplained:.1f} ms ({len(named)} of {len(kernel_rows)} kernels"
+        " matched to an instruction)"
+    )
+    summary |= dict(copy_bandwidth_gb_per_s=bandwidth / 1e9, ms_explained_by_bytes=explained)
+    by_part_bytes: dict[str, list[float]] = collections.defaultdict(lambda: [0.0, 0.0])
+    for r in named:
+        by_part_bytes[r["part"]][0] += r["ms"]
+        by_part_bytes[r["part"]][1] += max(r["excess_ms"], 0.0)
+    part_bytes_rows = [dict(part=k, ms=v[0], unexplained_ms=v[1]) for k, v in by_part_bytes.items()]
+    part_bytes_rows.sort(key=lambda r: -r["unexplained_ms"])
+    print_table(part_bytes_rows, ["part", "ms", "unexplained_ms"])
+    print(f"\ntop {args.top} kernels by time their bytes do not explain")
+    cols = ["kernel", "line", "part", "ms", "calls", "mb_per_call", "gb_per_s", "excess_ms"]
+    print_table([{**r, "part": r["part"][:24]} for r in kernel_rows[: args.top]], cols)
     write_json(
         args.json,
         config=args.config,
@@ -247,6 +332,8 @@ def main() -> None:
         by_part=part_rows,
         by_file=file_rows,
         by_line=line_rows,
+        by_part_bytes=part_bytes_rows,
+        by_kernel=kernel_rows,
     )
 
 

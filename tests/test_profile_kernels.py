@@ -5,7 +5,16 @@ import tempfile
 import jax
 import jax.numpy as jnp
 
-from benchmarks.profile_kernels import busy_ns, hlo_sources, kernel_events, part, scope
+from benchmarks.profile_kernels import (
+    busy_ns,
+    copy_bandwidth,
+    hlo_bytes,
+    hlo_sources,
+    kernel_events,
+    part,
+    scope,
+    shape_bytes,
+)
 
 
 def _work(x):
@@ -78,3 +87,37 @@ def test_the_encoders_activations_are_charged_to_their_layers():
         forward = [op for op in op_names if f"/{layer}_act/" in op and "transpose(" not in op]
         backward = [op for op in op_names if f"/{layer}_act/" in op and "transpose(" in op]
         assert forward and backward, (layer, forward[:2], backward[:2])
+
+
+def test_shape_bytes_of_arrays_tuples_and_scalars():
+    assert shape_bytes("bf16[32768,64]{1,0}") == 32768 * 64 * 2
+    assert shape_bytes("(f32[2]{0}, pred[3]{0})") == 2 * 4 + 3
+    assert shape_bytes("f32[]") == 4
+
+
+def test_hlo_bytes_counts_operands_and_result_and_not_a_gemms_workspace():
+    text = """
+  %p0 = bf16[128,64]{1,0} parameter(0)
+  %p1 = bf16[64,32]{1,0} parameter(1)
+  %gemm.1 = (bf16[128,32]{1,0}, s8[33554432]{0}) custom-call(%p0, %p1), custom_call_target="__cublas$gemm"
+  ROOT %add_fusion.2 = f32[128,32]{1,0} fusion(%gemm.1, %p1), kind=kLoop, calls=%fused_computation
+"""
+    b = hlo_bytes(text)
+    assert b["gemm.1"] == (128 * 64 + 64 * 32 + 128 * 32) * 2
+    # A fusion reading the gemm's tuple is charged the whole tuple: the bytes are an upper bound.
+    assert b["add_fusion.2"] == 128 * 32 * 4 + (128 * 32 * 2 + 33554432) + 64 * 32 * 2
+
+
+def test_the_traced_kernel_of_an_elementwise_pass_is_charged_its_bytes():
+    x = jnp.ones((512, 512))
+    compiled = jax.jit(lambda a: jnp.sin(a) * 2).lower(x).compile()
+    nbytes = hlo_bytes(compiled.as_text())
+    jax.block_until_ready(compiled(x))
+    trace_dir = tempfile.mkdtemp()
+    jax.profiler.start_trace(trace_dir)
+    jax.block_until_ready(compiled(x))
+    jax.profiler.stop_trace()
+    events, _ = kernel_events(trace_dir)
+    charged = {nbytes[op] for op, _, _ in events if op in nbytes}
+    assert 2 * x.nbytes in charged, (charged, [op for op, _, _ in events])
+    assert copy_bandwidth(4, reps=2) > 0

@@ -291,6 +291,8 @@ def main() -> None:
     print_table(line_rows[: args.top], ["line", "phase", "ms", "share", "kernels", "scope"])
 
     bandwidth = copy_bandwidth(args.bandwidth_mb)
+    # `calls` counts kernels, so an instruction that launches two kernels a run (a split
+    # reduction, a gemm with its split-K pass) is charged its bytes twice: still an upper bound.
     kernel_rows = []
     for op, (d, count) in by_instr.items():
         op_name, where, path = sources.get(op, ("?", "?", "?"))

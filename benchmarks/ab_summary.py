@@ -18,33 +18,23 @@ import statistics
 from pathlib import Path
 from typing import Any
 
-from benchmarks.common import print_table
-
 # The rate each part's A/B is judged on, and any others worth a ratio.
 METRICS = {"upd": ("upd_samples_per_s", "fwd_samples_per_s"), "tt": ("steps_per_s",)}
 _NAME = re.compile(r"^(?P<part>[a-z]+)_(?P<n>\d+)_(?P<setting>base|cand)\.json$")
 
 
 def load_runs(run_dir: str | Path) -> list[dict[str, Any]]:
-    """Every `PART_N_SETTING.json` in `run_dir`, in run order, with its first row's rates."""
+    """Every `PART_N_SETTING.json` in `run_dir`, in run order, with its first row."""
     runs = []
     for path in Path(run_dir).iterdir():
         m = _NAME.match(path.name)
-        if not m:
-            continue
-        data = json.loads(path.read_text())
-        row = data["rows"][0]
-        metrics = METRICS.get(m["part"], ())
-        runs.append(
-            dict(
-                part=m["part"],
-                n=int(m["n"]),
-                setting=m["setting"],
-                device=data.get("device"),
-                **{k: row[k] for k in metrics if k in row},
-                row=row,
+        if m:
+            data = json.loads(path.read_text())
+            runs.append(
+                dict(
+                    part=m["part"], n=int(m["n"]), setting=m["setting"], device=data.get("device"), row=data["rows"][0]
+                )
             )
-        )
     return sorted(runs, key=lambda r: r["n"])
 
 
@@ -55,15 +45,18 @@ def summarise(runs: list[dict[str, Any]]) -> list[dict[str, Any]]:
     for part in dict.fromkeys(r["part"] for r in runs):
         pruns = [r for r in runs if r["part"] == part]
         for metric in METRICS.get(part, ()):
-            vals = {s: [r[metric] for r in pruns if r["setting"] == s and metric in r] for s in ("base", "cand")}
+            vals = {
+                s: [r["row"][metric] for r in pruns if r["setting"] == s and metric in r["row"]]
+                for s in ("base", "cand")
+            }
             if not (vals["base"] and vals["cand"]):
                 continue
             pairs = []
             # strict=False: a part cut off by a timeout can end with an unpaired run.
             for a, b in zip(pruns[0::2], pruns[1::2], strict=False):
-                if {a["setting"], b["setting"]} == {"base", "cand"} and metric in a and metric in b:
+                if {a["setting"], b["setting"]} == {"base", "cand"} and metric in a["row"] and metric in b["row"]:
                     base, cand = (a, b) if a["setting"] == "base" else (b, a)
-                    pairs.append(cand[metric] / base[metric])
+                    pairs.append(cand["row"][metric] / base["row"][metric])
             base_mean, cand_mean = statistics.mean(vals["base"]), statistics.mean(vals["cand"])
             out.append(
                 dict(
@@ -91,6 +84,8 @@ def main() -> None:
     if args.json:
         Path(args.json).write_text(json.dumps(dict(runs=runs, summary=summary), indent=2))
     if not args.quiet and summary:
+        from benchmarks.common import print_table  # imports jax: not for the per-run --quiet calls
+
         table = [
             dict(
                 part=s["part"],

@@ -98,9 +98,10 @@ def hlo_bytes(hlo_text: str) -> dict[str, int]:
     """Instruction name -> bytes of its operands and result, for every instruction of a
     compiled module (names are unique across its computations). A custom call's tuple result
     counts only its first element: cuBLAS returns its scratch workspace beside the product."""
-    shapes = {name: shape for name, shape, _, _ in _DEF.findall(hlo_text)}
+    instructions = _DEF.findall(hlo_text)
+    shapes = {name: shape for name, shape, _, _ in instructions}
     out = {}
-    for name, shape, opcode, operands in _DEF.findall(hlo_text):
+    for name, shape, opcode, operands in instructions:
         if opcode == "custom-call" and shape.startswith("("):
             shape = _ARRAY.search(shape).group(0)
         reads = sum(shape_bytes(shapes.get(o, "")) for o in re.findall(r"%([\w.\-]+)", operands))
@@ -213,8 +214,8 @@ def main() -> None:
     t0 = time.perf_counter()
     compiled = jax.jit(lambda s: prog.run(s, args.iterations)).lower(state).compile()
     print(f"compile {time.perf_counter() - t0:.1f} s")
-    sources = hlo_sources(compiled.as_text())
-    nbytes = hlo_bytes(compiled.as_text())
+    hlo_text = compiled.as_text()  # megabytes for the training program: printed once
+    sources, nbytes = hlo_sources(hlo_text), hlo_bytes(hlo_text)
     jax.block_until_ready(compiled(state))  # warm-up
     trace_dir = tempfile.mkdtemp(prefix="jaxnav_trace_")
     jax.profiler.start_trace(trace_dir)

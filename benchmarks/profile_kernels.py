@@ -117,6 +117,23 @@ def copy_bandwidth(megabytes: int, reps: int = 5) -> float:
     return 2 * x.nbytes / median(times)
 
 
+def bytes_by_part(rows: list[dict]) -> list[dict]:
+    """Kernel rows with bytes (`mb_per_call`, `excess_ms`) summed by part: kernel ms, the GB their
+    instructions name per iteration, that over the ms (the part's mean rate) and the ms its bytes
+    do not explain at the probe's rate; most unexplained first."""
+    acc: dict[str, list[float]] = collections.defaultdict(lambda: [0.0, 0.0, 0.0])
+    for r in rows:
+        a = acc[r["part"]]
+        a[0] += r["ms"]
+        a[1] += r["mb_per_call"] * r["calls"] / 1e3
+        a[2] += max(r["excess_ms"], 0.0)
+    out = [
+        dict(part=k, ms=ms, gb=gb, gb_per_s=gb / ms * 1e3 if ms else None, unexplained_ms=u)
+        for k, (ms, gb, u) in acc.items()
+    ]
+    return sorted(out, key=lambda r: -r["unexplained_ms"])
+
+
 def part(path: str, op_name: str) -> str:
     """The part of a training iteration a kernel belongs to, from its source file and op name
     (the network's ops are scoped by the `ActorCritic` module; its gradient pass by `jvp(`)."""
@@ -315,14 +332,14 @@ def main() -> None:
         f" iteration, leaving at least {unexplained:.1f} ms ({len(named)} of {len(kernel_rows)} kernels"
         " matched to an instruction)"
     )
-    summary |= dict(copy_bandwidth_gb_per_s=bandwidth / 1e9, ms_explained_by_bytes=explained)
-    by_part_bytes: dict[str, list[float]] = collections.defaultdict(lambda: [0.0, 0.0])
-    for r in named:
-        by_part_bytes[r["part"]][0] += r["ms"]
-        by_part_bytes[r["part"]][1] += max(r["excess_ms"], 0.0)
-    part_bytes_rows = [dict(part=k, ms=v[0], unexplained_ms=v[1]) for k, v in by_part_bytes.items()]
-    part_bytes_rows.sort(key=lambda r: -r["unexplained_ms"])
-    print_table(part_bytes_rows, ["part", "ms", "unexplained_ms"])
+    # The probe is a wall-clock time of one jitted call: kernels that beat its rate (session 72,
+    # an H100: 2.1 TB/s probed, the update's kernels 3.0 TB/s on average) say it is low, and
+    # then the parts' own rates (gb_per_s) are the better reading.
+    above = sum(r["ms"] for r in named if (r["gb_per_s"] or 0.0) > bandwidth)
+    print(f"kernels faster than the probe's rate: {above:.1f} ms per iteration")
+    summary |= dict(copy_bandwidth_gb_per_s=bandwidth / 1e9, ms_explained_by_bytes=explained, ms_above_probe_rate=above)
+    part_bytes_rows = bytes_by_part(named)
+    print_table(part_bytes_rows, ["part", "ms", "gb", "gb_per_s", "unexplained_ms"])
     print(f"\ntop {args.top} kernels by time their bytes do not explain")
     cols = ["kernel", "line", "part", "ms", "calls", "mb_per_call", "gb_per_s", "excess_ms"]
     print_table([{**r, "part": r["part"][:24]} for r in kernel_rows[: args.top]], cols)

@@ -3,7 +3,10 @@
     python -m benchmarks.network_variants [--batch 32768] [--reps 3]
 
 For each variant: forward samples/s on the rollout batch and update samples/s (grad + Adam
-over minibatches of --batch), median of --reps timed calls after a warm-up, compile time apart.
+over minibatches of --batch), median of --reps timed calls after a warm-up, compile time apart,
+and the megabytes XLA's cost analysis counts for one minibatch's gradient (`grad_mb`): the update
+runs near the card's memory bandwidth (RESULTS.md, session 72), so a change that adds bytes there
+is slower before it is timed.
 Variants: `shifted` (jaxnav's convs as shifted slices + matmul, f32), `shifted-bf16` (the same
 in bfloat16), `folded` / `folded-bf16` (elevation folded into channels, each layer one matmul
 over azimuth patches with a kernel-built structured weight), `hybrid` / `hybrid-bf16` (folded
@@ -22,7 +25,7 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from benchmarks.common import compile_and_time, device_name, median, print_table, versions, write_json
+from benchmarks.common import bytes_accessed, compile_and_time, device_name, median, print_table, versions, write_json
 from jaxnav.agents import networks
 from jaxnav.agents.networks import CONV_LAYOUT, ActorCritic, NetworkConfig, count_params
 from jaxnav.agents.safe_ppo import PPOConfig, ppo_loss
@@ -140,8 +143,12 @@ def main() -> None:
             (params, _), _ = jax.lax.scan(mb, (params, opt.init(params)), batch)
             return params
 
+        def grad(params, b):
+            return jax.grad(ppo_loss, has_aux=True)(params, net, b, jnp.asarray(0.1), cfg)[0]  # noqa: B023
+
         fc, ft = compile_and_time(forward, (params, obs[0]), args.reps)
         uc, ut = compile_and_time(update, (params, batch), args.reps)
+        grad_bytes = bytes_accessed(grad, (params, jax.tree.map(lambda x: x[0], batch)))
         row = dict(
             variant=variant,
             params=count_params(params),
@@ -150,6 +157,8 @@ def main() -> None:
             upd_compile_s=uc,
             upd_samples_per_s=n * args.minibatches / median(ut),
         )
+        if grad_bytes is not None:  # one minibatch's gradient, as XLA counts its bytes
+            row["grad_mb"] = grad_bytes / 1e6
         if isinstance(net, _Patched):
             networks.LidarEncoder = net.original
         rows.append(row)

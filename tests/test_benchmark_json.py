@@ -10,7 +10,7 @@ import sys
 
 import pytest
 
-from benchmarks.common import write_json
+from benchmarks.common import bytes_accessed, write_json
 
 
 def test_write_json_records_the_flags_the_run_was_given(tmp_path, monkeypatch):
@@ -54,3 +54,11 @@ def test_ab_summary_pairs_runs_side_by_side_and_ratios_the_means(tmp_path):
     assert tt["metric"] == "steps_per_s" and tt["base"] == [2.0, 5.0] and tt["cand"] == [3.0, 4.0]
     assert tt["ratio"] == pytest.approx(3.5 / 3.5)
     assert tt["pair_ratios"] == pytest.approx([3.0 / 2.0, 4.0 / 5.0])
+
+
+def test_bytes_accessed_counts_what_a_compiled_program_reads_and_writes():
+    import jax.numpy as jnp
+
+    a, b = jnp.ones((256, 512)), jnp.ones((512, 128))
+    assert bytes_accessed(lambda x: x * 2, (a,)) == 2 * a.nbytes
+    assert bytes_accessed(lambda x, y: x @ y, (a, b)) == a.nbytes + b.nbytes + 256 * 128 * 4

@@ -7,6 +7,7 @@ import jax.numpy as jnp
 
 from benchmarks.profile_kernels import (
     busy_ns,
+    bytes_by_part,
     copy_bandwidth,
     hlo_bytes,
     hlo_sources,
@@ -121,3 +122,15 @@ def test_the_traced_kernel_of_an_elementwise_pass_is_charged_its_bytes():
     charged = {nbytes[op] for op, _, _ in events if op in nbytes}
     assert 2 * x.nbytes in charged, (charged, [op for op, _, _ in events])
     assert copy_bandwidth(4, reps=2) > 0
+
+
+def test_bytes_are_summed_by_part_with_each_parts_mean_rate():
+    rows = [
+        dict(part="update", ms=2.0, calls=4.0, mb_per_call=500.0, excess_ms=-1.0),
+        dict(part="update", ms=1.0, calls=1.0, mb_per_call=1000.0, excess_ms=0.5),
+        dict(part="env", ms=4.0, calls=2.0, mb_per_call=100.0, excess_ms=3.0),
+    ]
+    env, update = bytes_by_part(rows)
+    assert env == dict(part="env", ms=4.0, gb=0.2, gb_per_s=50.0, unexplained_ms=3.0)
+    # 2 + 1 GB in 3 ms; a kernel faster than the probe's rate adds nothing to the unexplained ms.
+    assert update == dict(part="update", ms=3.0, gb=3.0, gb_per_s=1000.0, unexplained_ms=0.5)

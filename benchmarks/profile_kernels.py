@@ -335,7 +335,7 @@ def main() -> None:
     # The probe is a wall-clock time of one jitted call: kernels that beat its rate (session 72,
     # an H100: 2.1 TB/s probed, the update's kernels 3.0 TB/s on average) say it is low, and
     # then the parts' own rates (gb_per_s) are the better reading.
-    above = sum(r["ms"] for r in named if (r["gb_per_s"] or 0.0) > bandwidth)
+    above = sum(r["ms"] for r in named if (r["gb_per_s"] or 0.0) > bandwidth / 1e9)
     print(f"kernels faster than the probe's rate: {above:.1f} ms per iteration")
     summary |= dict(copy_bandwidth_gb_per_s=bandwidth / 1e9, ms_explained_by_bytes=explained, ms_above_probe_rate=above)
     part_bytes_rows = bytes_by_part(named)

@@ -36,9 +36,7 @@ def compile_and_time(fn: Callable, args: tuple, reps: int = 3) -> tuple[float, l
 
 def bytes_accessed(fn: Callable, args: tuple) -> float | None:
     """Bytes XLA's cost analysis of the compiled `fn(*args)` says it reads and writes (None where
-    the backend gives none). On a GPU that is the GPU compiler's own count, after fusion: the
-    paper network's update runs near the card's memory bandwidth (RESULTS.md, session 72), so
-    its time follows this count."""
+    the backend gives none), after that backend's fusion: on a GPU, the GPU compiler's count."""
     cost = jax.jit(fn).lower(*args).compile().cost_analysis()
     cost = cost[0] if isinstance(cost, list | tuple) else cost
     return (cost or {}).get("bytes accessed")

@@ -4,9 +4,9 @@
 
 For each variant: forward samples/s on the rollout batch and update samples/s (grad + Adam
 over minibatches of --batch), median of --reps timed calls after a warm-up, compile time apart,
-and the megabytes XLA's cost analysis counts for one minibatch's gradient (`grad_mb`): the update
-runs near the card's memory bandwidth (RESULTS.md, session 72), so a change that adds bytes there
-is slower before it is timed.
+and the megabytes XLA's cost analysis counts for one minibatch's gradient (`grad_mb`). The update
+runs near the card's memory bandwidth (RESULTS.md, session 72), but the count is a screen, not a
+timing: this CPU's count ranks `folded` and `hybrid` apart where a GPU times them alike.
 Variants: `shifted` (jaxnav's convs as shifted slices + matmul, f32), `shifted-bf16` (the same
 in bfloat16), `folded` / `folded-bf16` (elevation folded into channels, each layer one matmul
 over azimuth patches with a kernel-built structured weight), `hybrid` / `hybrid-bf16` (folded

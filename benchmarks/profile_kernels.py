@@ -17,6 +17,7 @@ the bytes into the least time they need, and what a kernel takes beyond that is 
 not explain (`excess_ms`). The bytes are an upper bound (a fusion that reads a slice of an operand
 is charged the whole operand), so the excess is a lower bound: the kernels at the top of that
 table are where the time goes that moving data cannot account for.
+
 By part, it also prints the GB per iteration and their mean rate, which need no probe: on an H100
 the probe read 2.1 TB/s while the update's kernels averaged 3.0 (RESULTS.md, session 72), and the
 time faster than the probe's rate is printed so that a low probe shows.

@@ -19,7 +19,7 @@ is charged the whole operand), so the excess is a lower bound: the kernels at th
 table are where the time goes that moving data cannot account for.
 
 By part, it also prints the GB per iteration and their mean rate, which need no probe: on an H100
-the probe read 2.1 TB/s while the update's kernels averaged 3.0 (RESULTS.md, session 72), and the
+the probe read 2.1 TB/s while the update's kernels averaged 2.7 (RESULTS.md, session 72), and the
 time faster than the probe's rate is printed so that a low probe shows.
 """
 
@@ -122,14 +122,14 @@ def copy_bandwidth(megabytes: int, reps: int = 5) -> float:
 
 
 def bytes_by_part(rows: list[dict]) -> list[dict]:
-    """Kernel rows with bytes (`mb_per_call`, `excess_ms`) summed by part: kernel ms, the GB their
-    instructions name per iteration, that over the ms (the part's mean rate) and the ms its bytes
+    """Kernel rows with bytes (`mb_per_call`, `excess_ms`, `runs`) summed by part: kernel ms, the GB
+    their instructions name per iteration (once a run), that over the ms (the part's mean rate) and the ms its bytes
     do not explain at the probe's rate; most unexplained first."""
     acc: dict[str, list[float]] = collections.defaultdict(lambda: [0.0, 0.0, 0.0])
     for r in rows:
         a = acc[r["part"]]
         a[0] += r["ms"]
-        a[1] += r["mb_per_call"] * r["calls"] / 1e3
+        a[1] += r["mb_per_call"] * r["runs"] / 1e3
         a[2] += max(r["excess_ms"], 0.0)
     out = [
         dict(part=k, ms=ms, gb=gb, gb_per_s=gb / ms * 1e3 if ms else None, unexplained_ms=u)
@@ -207,6 +207,17 @@ def _instruction(op: str, sources: dict) -> str:
         return op
     dotted = re.sub(r"_(\d+)$", r".\1", op)
     return dotted if dotted in sources else op
+
+
+def executions(events: list[tuple[str, float, float]]) -> collections.Counter:
+    """How many times each op ran: its kernels in one unbroken run (in start order) are one
+    execution, so a cuBLAS call that launches two kernels counts once."""
+    runs: collections.Counter = collections.Counter()
+    prev = None
+    for op, _, _ in sorted(events, key=lambda e: e[1]):
+        runs[op] += op != prev
+        prev = op
+    return runs
 
 
 def busy_ns(events: list[tuple[str, float, float]]) -> float:
@@ -313,16 +324,19 @@ def main() -> None:
     print_table(line_rows[: args.top], ["line", "phase", "ms", "share", "kernels", "scope"])
 
     bandwidth = copy_bandwidth(args.bandwidth_mb)
-    # `calls` counts kernels, so an instruction that launches two kernels a run (a split
-    # reduction, a gemm with its split-K pass) is charged its bytes twice: still an upper bound.
+    # `calls` counts kernels, `runs` executions: an instruction that launches two kernels a run
+    # (a gemm with its split-K pass) is charged its bytes once a run (session 72 charged them per
+    # kernel, and so overstated the update's bytes by 12%).
     kernel_rows = []
+    runs = executions([(_instruction(op, sources), s, d) for op, s, d in events])
     for op, (d, count) in by_instr.items():
         op_name, where, path = sources.get(op, ("?", "?", "?"))
         b = nbytes.get(op)
         row = dict(kernel=op, line=where, part=part(path, op_name), ms=d * ms, calls=count / n_it)
+        row["runs"] = runs[op] / n_it
         if b is not None:
-            row |= dict(mb_per_call=b / 1e6, gb_per_s=b * count / d if d else None)
-            row["excess_ms"] = row["ms"] - 1e3 * b * row["calls"] / bandwidth
+            row |= dict(mb_per_call=b / 1e6, gb_per_s=b * runs[op] / d if d else None)
+            row["excess_ms"] = row["ms"] - 1e3 * b * row["runs"] / bandwidth
         kernel_rows.append(row)
     kernel_rows.sort(key=lambda r: -r.get("excess_ms", r["ms"]))
     named = [r for r in kernel_rows if "mb_per_call" in r]
@@ -337,7 +351,7 @@ def main() -> None:
         " matched to an instruction)"
     )
     # The probe is a wall-clock time of one jitted call: kernels that beat its rate (session 72,
-    # an H100: 2.1 TB/s probed, the update's kernels 3.0 TB/s on average) say it is low, and
+    # an H100: 2.1 TB/s probed, the update's kernels 2.7 TB/s on average) say it is low, and
     # then the parts' own rates (gb_per_s) are the better reading.
     above = sum(r["ms"] for r in named if (r["gb_per_s"] or 0.0) > bandwidth / 1e9)
     print(f"kernels faster than the probe's rate: {above:.1f} ms per iteration")
@@ -345,7 +359,7 @@ def main() -> None:
     part_bytes_rows = bytes_by_part(named)
     print_table(part_bytes_rows, ["part", "ms", "gb", "gb_per_s", "unexplained_ms"])
     print(f"\ntop {args.top} kernels by time their bytes do not explain")
-    cols = ["kernel", "line", "part", "ms", "calls", "mb_per_call", "gb_per_s", "excess_ms"]
+    cols = ["kernel", "line", "part", "ms", "calls", "runs", "mb_per_call", "gb_per_s", "excess_ms"]
     print_table([{**r, "part": r["part"][:24]} for r in kernel_rows[: args.top]], cols)
     write_json(
         args.json,

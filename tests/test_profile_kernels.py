@@ -9,6 +9,7 @@ from benchmarks.profile_kernels import (
     busy_ns,
     bytes_by_part,
     copy_bandwidth,
+    executions,
     hlo_bytes,
     hlo_sources,
     kernel_events,
@@ -125,12 +126,20 @@ def test_the_traced_kernel_of_an_elementwise_pass_is_charged_its_bytes():
 
 
 def test_bytes_are_summed_by_part_with_each_parts_mean_rate():
+    # The first instruction launches two kernels a run (a gemm and its split-K pass): 8 kernels,
+    # 4 runs, so its bytes count 4 times.
     rows = [
-        dict(part="update", ms=2.0, calls=4.0, mb_per_call=500.0, excess_ms=-1.0),
-        dict(part="update", ms=1.0, calls=1.0, mb_per_call=1000.0, excess_ms=0.5),
-        dict(part="env", ms=4.0, calls=2.0, mb_per_call=100.0, excess_ms=3.0),
+        dict(part="update", ms=2.0, calls=8.0, runs=4.0, mb_per_call=500.0, excess_ms=-1.0),
+        dict(part="update", ms=1.0, calls=1.0, runs=1.0, mb_per_call=1000.0, excess_ms=0.5),
+        dict(part="env", ms=4.0, calls=2.0, runs=2.0, mb_per_call=100.0, excess_ms=3.0),
     ]
     env, update = bytes_by_part(rows)
     assert env == dict(part="env", ms=4.0, gb=0.2, gb_per_s=50.0, unexplained_ms=3.0)
     # 2 + 1 GB in 3 ms; a kernel faster than the probe's rate adds nothing to the unexplained ms.
     assert update == dict(part="update", ms=3.0, gb=3.0, gb_per_s=1000.0, unexplained_ms=0.5)
+
+
+def test_an_ops_unbroken_run_of_kernels_is_one_execution():
+    # "gemm" launches two kernels each time it runs (in either order of the event list).
+    events = [("gemm", 0, 1), ("add", 5, 1), ("gemm", 1, 1), ("gemm", 6, 1), ("gemm", 7, 1), ("add", 9, 1)]
+    assert executions(events) == {"gemm": 2, "add": 2}

@@ -211,7 +211,10 @@ def _instruction(op: str, sources: dict) -> str:
 
 def executions(events: list[tuple[str, float, float]]) -> collections.Counter:
     """How many times each op ran: its kernels in one unbroken run (in start order) are one
-    execution, so a cuBLAS call that launches two kernels counts once."""
+    execution, so a cuBLAS call that launches two kernels counts once. All streams are merged: a
+    copy on another stream that starts between an op's kernels splits the run (more runs, so more
+    bytes: the safe side), and an op run twice with nothing between would count once (in a
+    training program, loop bodies put other ops between)."""
     runs: collections.Counter = collections.Counter()
     prev = None
     for op, _, _ in sorted(events, key=lambda e: e[1]):

@@ -133,18 +133,17 @@ def main() -> None:
         def forward(params, obs):
             return net.apply({"params": params}, obs)[1].sum()  # noqa: B023  (used within the iteration)
 
+        def grad(params, b):
+            return jax.grad(ppo_loss, has_aux=True)(params, net, b, jnp.asarray(0.1), cfg)[0]  # noqa: B023
+
         def update(params, batch):
             def mb(carry, b):
                 p, s = carry
-                g, _ = jax.grad(ppo_loss, has_aux=True)(p, net, b, jnp.asarray(0.1), cfg)  # noqa: B023
-                u, s = opt.update(g, s, p)
+                u, s = opt.update(grad(p, b), s, p)
                 return (optax.apply_updates(p, u), s), None
 
             (params, _), _ = jax.lax.scan(mb, (params, opt.init(params)), batch)
             return params
-
-        def grad(params, b):
-            return jax.grad(ppo_loss, has_aux=True)(params, net, b, jnp.asarray(0.1), cfg)[0]  # noqa: B023
 
         fc, ft = compile_and_time(forward, (params, obs[0]), args.reps)
         uc, ut = compile_and_time(update, (params, batch), args.reps)

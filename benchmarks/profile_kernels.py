@@ -122,9 +122,9 @@ def copy_bandwidth(megabytes: int, reps: int = 5) -> float:
 
 
 def bytes_by_part(rows: list[dict]) -> list[dict]:
-    """Kernel rows with bytes (`mb_per_call`, `excess_ms`, `runs`) summed by part: kernel ms, the GB
-    their instructions name per iteration (once a run), that over the ms (the part's mean rate) and the ms its bytes
-    do not explain at the probe's rate; most unexplained first."""
+    """Kernel rows with bytes (`mb_per_call`, `excess_ms`, `runs`) summed by part: kernel ms, the
+    GB their instructions name per iteration (once a run), that over the ms (the part's mean
+    rate) and the ms its bytes do not explain at the probe's rate; most unexplained first."""
     acc: dict[str, list[float]] = collections.defaultdict(lambda: [0.0, 0.0, 0.0])
     for r in rows:
         a = acc[r["part"]]
@@ -259,6 +259,7 @@ def main() -> None:
     wall = time.perf_counter() - t0
     jax.profiler.stop_trace()
     events, lines_read = kernel_events(trace_dir)
+    events = [(_instruction(op, sources), s, d) for op, s, d in events]  # kernel -> instruction names
     print("trace lines:", "; ".join(lines_read))
     n_it = args.iterations
     kernel_ns = sum(d for _, _, d in events)
@@ -271,7 +272,6 @@ def main() -> None:
     if not events:
         raise SystemExit(f"no kernels found in the trace (lines: {lines_read})")
     for op, _, d in events:
-        op = _instruction(op, sources)
         op_name, where, path = sources.get(op, ("?", "?", "?"))
         if op not in sources:
             unmatched[op] += 1
@@ -331,7 +331,7 @@ def main() -> None:
     # (a gemm with its split-K pass) is charged its bytes once a run (session 72 charged them per
     # kernel, and so overstated the update's bytes by 12%).
     kernel_rows = []
-    runs = executions([(_instruction(op, sources), s, d) for op, s, d in events])
+    runs = executions(events)
     for op, (d, count) in by_instr.items():
         op_name, where, path = sources.get(op, ("?", "?", "?"))
         b = nbytes.get(op)

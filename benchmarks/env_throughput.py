@@ -10,7 +10,9 @@ Variants: `env` (VecNavEnv.step: physics + LiDAR + reward + auto-reset), `env-no
 obstacle slot tested), `physics` (controller + mjx.step substeps only, the floor for this
 physics). A `-eulerdamp` suffix
 (`env-eulerdamp`, `physics-eulerdamp`) turns MuJoCo's default Euler damping re-solve back on,
-the model before session 56, so that one run can A/B the flag (same trajectories, tested).
+the model before session 56, so that one run can A/B the flag (same trajectories, tested); a
+`-dense` suffix factors the mass matrix densely (cuSOLVER on a GPU), a `-sparse` one with MJX's own
+LDL code (`mjx.step` follows the model's `opt.jacobian`; same trajectories up to rounding, tested).
 `env` culls from per-env candidate lists where the slots outnumber them (`lidar.candidates`,
 64 by default); `env-all-slots` ranks every slot each step instead (`lidar.candidates=0`).
 `lidar` times the scans alone (cull + cast + ground, at positions jittered around the drones),
@@ -80,7 +82,9 @@ def lidar_fn(env: NavEnv, steps: int):
 
 def make_env(variant: str, base: EnvConfig) -> tuple[NavEnv, str]:
     """(env, program) for a variant: `env`, `env-all-slots`, `env-no-reset`, `brute-lidar`,
-    `physics` or `lidar`, each optionally with the suffix `-eulerdamp`."""
+    `physics` or `lidar`, each optionally with the suffix `-eulerdamp`, then `-dense` or `-sparse`."""
+    jacobian = next((j for j in ("dense", "sparse") if variant.endswith(f"-{j}")), None)
+    variant = variant.removesuffix(f"-{jacobian}")
     kind, lidar_changes = variant.removesuffix("-eulerdamp"), {}
     if kind == "brute-lidar":
         kind, lidar_changes = "env", {"cull_k": 0}
@@ -91,7 +95,10 @@ def make_env(variant: str, base: EnvConfig) -> tuple[NavEnv, str]:
     env = NavEnv(dataclasses.replace(base, lidar=dataclasses.replace(base.lidar, **lidar_changes)))
     if variant.endswith("-eulerdamp"):  # MuJoCo's default, the model before session 56
         env._mj_model.opt.disableflags &= ~int(mujoco.mjtDisableBit.mjDSBL_EULERDAMP)
-        env._model = mjx.put_model(env._mj_model, impl="jax")
+    if jacobian:
+        env._mj_model.opt.jacobian = getattr(mujoco.mjtJacobian, f"mjJAC_{jacobian.upper()}")
+    env._model = mjx.put_model(env._mj_model, impl="jax")
+    env._data0 = mjx.make_data(env._model, impl="jax")  # M's shape follows opt.jacobian
     return env, kind
 
 

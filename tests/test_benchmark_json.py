@@ -8,6 +8,7 @@ import os
 import subprocess
 import sys
 
+import mujoco
 import pytest
 
 from benchmarks.common import bytes_accessed, write_json
@@ -62,3 +63,21 @@ def test_bytes_accessed_counts_what_a_compiled_program_reads_and_writes():
     a, b = jnp.ones((256, 512)), jnp.ones((512, 128))
     assert bytes_accessed(lambda x: x * 2, (a,)) == 2 * a.nbytes
     assert bytes_accessed(lambda x, y: x @ y, (a, b)) == a.nbytes + b.nbytes + 256 * 128 * 4
+
+
+def test_env_throughput_variants_set_the_mass_matrix_factor():
+    """`-dense` / `-sparse` switch `opt.jacobian` in the model the step runs and in its initial
+    data, whose M is [nv, nv] dense and [nC] sparse."""
+    from benchmarks.env_throughput import make_env
+    from jaxnav.env import EnvConfig
+
+    base = EnvConfig(num_obstacles=4, max_obstacles=4)
+    for suffix, jac, shape in (
+        ("-dense", mujoco.mjtJacobian.mjJAC_DENSE, (6, 6)),
+        ("-sparse", mujoco.mjtJacobian.mjJAC_SPARSE, (6,)),
+    ):
+        env, kind = make_env(f"physics-eulerdamp{suffix}", base)
+        assert kind == "physics"
+        assert env._mj_model.opt.jacobian == jac
+        assert not env._mj_model.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_EULERDAMP
+        assert env._data0._impl.M.shape == shape

@@ -19,7 +19,11 @@ from pathlib import Path
 from typing import Any
 
 # The rate each part's A/B is judged on, and any others worth a ratio.
-METRICS = {"upd": ("upd_samples_per_s", "fwd_samples_per_s", "grad_mb"), "tt": ("steps_per_s",)}
+METRICS = {
+    "env": ("steps_per_s",),
+    "upd": ("upd_samples_per_s", "fwd_samples_per_s", "grad_mb"),
+    "tt": ("steps_per_s",),
+}
 _NAME = re.compile(r"^(?P<part>[a-z]+)_(?P<n>\d+)_(?P<setting>base|cand)\.json$")
 
 

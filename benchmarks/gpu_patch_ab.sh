@@ -6,7 +6,9 @@
 # 1. the update alone (`benchmarks.network_variants`, the paper network): base, candidate, base,
 #    candidate (about 25 s each);
 # 2. training throughput of the paper config: candidate, base, candidate, base (the first one
-#    compiles cold, the others mostly load from the persistent cache).
+#    compiles cold, the others mostly load from the persistent cache);
+# 0. with ENV=1, first the environment alone (`benchmarks.env_throughput`, 16,384 envs): base,
+#    candidate, base, candidate (about 30 s each), for a candidate in the env.
 # The tree is the committed one (`git checkout -- jaxnav` between runs), with the patch applied
 # for the candidate's runs, and left as committed at the end.
 #   PATCH=benchmarks/candidates/NAME.patch bash benchmarks/gpu_patch_ab.sh
@@ -14,13 +16,16 @@
 # (all runs so far, each part's means and candidate / base ratios) and prints the table at the
 # end: the device returns only about 8 files from $OUT (a run that wrote nine lost one, session 71).
 # UPD_ARGS and TT_ARGS replace the two benchmarks' arguments (small sizes to try it on a CPU).
-# TT=0 skips part 2 (a screen: the update alone). About 250 s on a GPU, 100 s with TT=0 (timeouts:
-# 4 x 60 + 130 + 3 x 80 s).
+# TT=0 skips part 2 (a screen: the update alone), UPD=0 part 1 (a candidate outside the network).
+# About 250 s on a GPU, 100 s with TT=0 (timeouts: 4 x 60 + 130 + 3 x 80 s); ENV=1 adds about 120
+# s (ENV_ARGS). AB_JSON names the summary file (two A/Bs in one command keep both).
 set -o pipefail
 : "${PATCH:?set PATCH to a patch file of the candidate}"
 OUT=${OUT:-/tmp/jaxnav_out}
 UPD_ARGS=${UPD_ARGS:---variants bmm_cm-bf16}
 TT_ARGS=${TT_ARGS:---config configs/paper.yaml --iterations 3 --reps 3}
+ENV_ARGS=${ENV_ARGS:---num-envs 16384 --variants env --reps 5}
+AB_JSON=${AB_JSON:-$OUT/ab.json}
 RUNS=${RUNS:-/tmp/jaxnav_ab_runs}
 mkdir -p "$OUT"
 rm -rf "$RUNS" && mkdir -p "$RUNS"
@@ -42,11 +47,12 @@ ab() {
     # shellcheck disable=SC2086
     timeout "$limit" python -m "$bench" $args --json "$RUNS/${name}_${n}_$v.json"
     echo "[s] ${name}_${n}_$v $(($(date +%s) - t0))"
-    python -m benchmarks.ab_summary "$RUNS" --json "$OUT/ab.json" --quiet
+    python -m benchmarks.ab_summary "$RUNS" --json "$AB_JSON" --quiet
     limit=$next
   done
 }
-ab upd "base cand base cand" 60 60 benchmarks.network_variants "$UPD_ARGS"
+[ "${ENV:-0}" = 1 ] && ab env "base cand base cand" 60 60 benchmarks.env_throughput "$ENV_ARGS"
+[ "${UPD:-1}" != 0 ] && ab upd "base cand base cand" 60 60 benchmarks.network_variants "$UPD_ARGS"
 if [ "${TT:-1}" != 0 ]; then
   export JAX_COMPILATION_CACHE_DIR=${JAX_COMPILATION_CACHE_DIR:-/tmp/jaxnav_jit_cache}
   # The first training process compiles cold: it ran past 85 s on a fresh machine in session 65.
@@ -54,4 +60,4 @@ if [ "${TT:-1}" != 0 ]; then
 fi
 git checkout -q -- jaxnav
 echo "== candidate / base (means; pairs: each side-by-side pair of runs)"
-python -m benchmarks.ab_summary "$RUNS" --json "$OUT/ab.json"
+python -m benchmarks.ab_summary "$RUNS" --json "$AB_JSON"

@@ -81,3 +81,30 @@ def test_env_throughput_variants_set_the_mass_matrix_factor():
         assert env._mj_model.opt.jacobian == jac
         assert not env._mj_model.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_EULERDAMP
         assert env._data0._impl.M.shape == shape
+
+
+def test_bytes_floor_counts_each_tensor_once_per_pass():
+    """The paper encoder's shapes (networks.py's table), and the floor's arithmetic by hand for
+    two layers: conv1 (first: no input gradient) and dsc4's depthwise half (no activation)."""
+    from benchmarks.bytes_floor import floor_bytes, layers
+    from jaxnav.agents.networks import NetworkConfig
+
+    cfg = NetworkConfig(compute_dtype="bfloat16")
+    outs = {r["layer"]: r["y"] for r in layers(cfg)}
+    assert outs == {
+        "conv1": 18 * 4 * 16,
+        "conv2": 9 * 4 * 64,
+        "dsc3_depthwise": 9 * 2 * 64,
+        "dsc3_pointwise": 9 * 2 * 128,
+        "dsc4_depthwise": 3 * 1 * 128,
+        "dsc4_pointwise": 3 * 1 * 128,
+        "embed": 128,
+    }
+    rows = {r["layer"]: r for r in floor_bytes(cfg)}
+    # conv1: forward reads 144 and writes 1,152; backward reads dy, y and x: 2 bytes each.
+    assert rows["conv1"]["fwd_bytes"] == 2 * (144 + 1152) and rows["conv1"]["bwd_bytes"] == 2 * (1152 + 1152 + 144)
+    # dsc4 depthwise: no ELU, so the backward reads dy and x and writes dx.
+    assert rows["dsc4_depthwise"]["bwd_bytes"] == 2 * (384 + 2304 + 2304)
+    assert floor_bytes(NetworkConfig())[0]["fwd_bytes"] == 4 * (144 + 1152)  # float32: 4 bytes
+    standard = {r["layer"] for r in layers(NetworkConfig(dsc=False))}
+    assert standard == {"conv1", "conv2", "conv3", "conv4", "embed"}

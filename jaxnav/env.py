@@ -294,7 +294,11 @@ class NavEnv(Env):
             thrusts = controller.rotor_thrusts(d.qpos[3:7], d.qvel[:3], d.qvel[3:], vel_cmd, yaw_cmd, self._ctrl)
             return mjx.step(self._model, d.replace(ctrl=thrusts)), None
 
-        return jax.lax.scan(substep, data, None, length=self.config.policy_substeps)[0]
+        # Unrolled, so that the policy step runs no inner loop on the GPU and XLA may fuse across
+        # substeps. Shipped with the sparse mass matrix and the packed reset scatter: together
+        # 1.32x the env and 1.085x training on one H200, for about 14 s more compile (RESULTS.md,
+        # session 73; on the CPU the unroll is most of that compile).
+        return jax.lax.scan(substep, data, None, length=self.config.policy_substeps, unroll=True)[0]
 
     def _scan(self, world: forest.Forest, data: mjx.Data) -> tuple[jax.Array, jax.Array]:
         """(sensor reading incl. the ground, obstacle-only distances) [36, 4] each."""

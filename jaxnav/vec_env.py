@@ -5,14 +5,18 @@ here draws a new forest, start, goal and heading from its own key. The step's la
 observation is kept in `info["final_obs"]` so the trainer can bootstrap truncated episodes.
 
 Drawing a world costs about as much as a step, and only a few envs finish per step, so resets
-are computed for at most `reset_slots` finished envs (gathered, reset, scattered back); a step
-where more finish falls back to resetting the whole batch. Both paths give identical states.
+are computed for at most `reset_slots` finished envs (gathered, reset, scattered back, the
+state's narrow leaves packed into one scatter per dtype); a step where more finish falls back to
+resetting the whole batch. Both paths give identical states.
 """
 
 from __future__ import annotations
 
+from typing import Any
+
 import jax
 import jax.numpy as jnp
+import numpy as np
 from brax.envs.base import State, Wrapper
 
 from jaxnav.env import NavEnv
@@ -102,7 +106,36 @@ class VecNavEnv(Wrapper):
     def _reset_some(self, state: State, done: jax.Array) -> State:
         idx = jnp.nonzero(done, size=self.reset_slots, fill_value=self.num_envs)[0]
         fresh, rng = self._fresh(state, jnp.minimum(idx, self.num_envs - 1))
+        parts = _put_rows(self._parts(state), fresh, idx)
         # Padding indices (num_envs) fall outside the batch and are dropped by the scatter.
-        put = lambda old, new: old.at[idx].set(new, mode="drop")  # noqa: E731
-        parts = jax.tree.map(put, self._parts(state), fresh)
-        return self._assemble(state, parts, put(state.info["rng"], rng))
+        return self._assemble(state, parts, state.info["rng"].at[idx].set(rng, mode="drop"))
+
+
+def _put_rows(old: Any, new: Any, idx: jax.Array, pack_below: int = 64) -> Any:
+    """`old.at[idx].set(new, mode="drop")` on every leaf of a pytree of [num_envs, ...] arrays.
+
+    A scatter is a kernel, and most of mjx.Data's 50 leaves hold a few floats per env: those
+    narrower than `pack_below` values are packed side by side per dtype and scattered once, so a
+    step's resets launch a few kernels instead of one per leaf (with the sparse mass matrix and
+    unrolled substeps, 1.32x the env's steps/s on one H200; RESULTS.md, session 73). Wider
+    leaves (the forest) are scattered in place, where packing would copy them."""
+    old_leaves, treedef = jax.tree.flatten(old)
+    new_leaves = treedef.flatten_up_to(new)
+    out = [
+        o.at[idx].set(n, mode="drop") if not 0 < o[0].size < pack_below else None
+        for o, n in zip(old_leaves, new_leaves, strict=True)
+    ]
+    groups: dict[Any, list[int]] = {}
+    for i, o in enumerate(old_leaves):
+        if out[i] is None:
+            groups.setdefault(o.dtype, []).append(i)
+
+    def pack(leaves: list[jax.Array]) -> jax.Array:
+        return jnp.concatenate([x.reshape(x.shape[0], -1) for x in leaves], axis=1)
+
+    for ids in groups.values():
+        flat = pack([old_leaves[i] for i in ids]).at[idx].set(pack([new_leaves[i] for i in ids]), mode="drop")
+        ends = np.cumsum([old_leaves[i][0].size for i in ids])
+        for i, start, end in zip(ids, ends - [old_leaves[i][0].size for i in ids], ends, strict=True):
+            out[i] = flat[:, start:end].reshape(old_leaves[i].shape)
+    return treedef.unflatten(out)

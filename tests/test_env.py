@@ -349,3 +349,35 @@ def test_candidate_list_margin_bounds_where_the_list_scans_like_every_slot(n, li
         assert np.all(np.isinf(margins))
     else:
         assert np.all(np.isfinite(margins)) and min(margins) > 0.0, margins
+
+
+def test_put_rows_equals_a_scatter_per_leaf():
+    """The auto-reset's packed scatter (narrow leaves packed per dtype, wide ones in place) must
+    set exactly the rows a per-leaf `.at[idx].set(mode="drop")` sets, padding indices dropped."""
+    from jaxnav.vec_env import _put_rows
+
+    k = iter(jax.random.split(jax.random.key(0), 12))
+    n = 6
+    old = {
+        "a": jax.random.normal(next(k), (n,)),
+        "b": jax.random.normal(next(k), (n, 3, 2)),
+        "wide": jax.random.normal(next(k), (n, 80)),
+        "i": jax.random.randint(next(k), (n, 2), 0, 100),
+        "flag": jax.random.bernoulli(next(k), 0.5, (n, 4)),
+        "empty": jnp.zeros((n, 0)),
+    }
+    new = {
+        "a": jax.random.normal(next(k), (3,)),
+        "b": jax.random.normal(next(k), (3, 3, 2)),
+        "wide": jax.random.normal(next(k), (3, 80)),
+        "i": jax.random.randint(next(k), (3, 2), 0, 100),
+        "flag": jax.random.bernoulli(next(k), 0.5, (3, 4)),
+        "empty": jnp.zeros((3, 0)),
+    }
+    idx = jnp.array([4, 1, n])  # the last one pads: dropped
+    got = jax.jit(_put_rows)(old, new, idx)
+    want = jax.tree.map(lambda o, x: o.at[idx].set(x, mode="drop"), old, new)
+    for key in old:
+        assert got[key].dtype == old[key].dtype and got[key].shape == old[key].shape, key
+        np.testing.assert_array_equal(np.asarray(got[key]), np.asarray(want[key]), err_msg=key)
+    assert not np.array_equal(np.asarray(got["b"]), np.asarray(old["b"]))  # rows really changed

@@ -32,3 +32,19 @@ def test_eulerdamp_off_changes_no_bit_of_the_physics():
     assert float(jnp.abs(a.qvel).max()) > 0.1  # the bodies really moved
     for field in ("qpos", "qvel", "act"):
         np.testing.assert_array_equal(np.asarray(getattr(a, field)), np.asarray(getattr(b, field)), err_msg=field)
+
+
+def test_sparse_mass_matrix_gives_the_dense_trajectory():
+    """The shipped model factors M sparsely (no cuSOLVER calls): the trajectory must be the dense
+    factor's up to float32 rounding, and the factor must really be the sparse one."""
+    m = quadrotor.make_model(quadrotor.QuadrotorConfig())
+    assert m.opt.jacobian == mujoco.mjtJacobian.mjJAC_SPARSE
+    dense = quadrotor.make_model(quadrotor.QuadrotorConfig())
+    dense.opt.jacobian = mujoco.mjtJacobian.mjJAC_DENSE
+    a, b = _rollout(m), _rollout(dense)
+    assert a._impl.qLD.shape == (8, m.nC) and b._impl.qLD.shape == (8, 6, 6)  # [nC] against [nv, nv]
+    assert float(jnp.abs(a.qvel).max()) > 0.1
+    for field in ("qpos", "qvel", "act"):
+        np.testing.assert_allclose(
+            np.asarray(getattr(a, field)), np.asarray(getattr(b, field)), rtol=1e-5, atol=1e-5, err_msg=field
+        )

@@ -108,9 +108,17 @@ def model_xml(cfg: QuadrotorConfig) -> str:
     `eulerdamp` is off because the free joint has no damping: MJX's Euler step would factor
     the same mass matrix again and solve for the same qacc (bit for bit, tested). That is 1.2x
     the physics on a CPU, and no measurable change on an H100 (XLA may share the factor).
+
+    `jacobian="sparse"` makes MJX factor the mass matrix with its own LDL code instead of
+    cuSOLVER: a lone free body whose centre of mass is its frame origin has a diagonal M, so the
+    sparse factor is six divisions that XLA fuses with the rest of the step, where the dense one
+    is a batched Cholesky and two triangular solves per physics step, each a custom call that
+    splits the step's fusions. The same qacc up to float rounding (tested). A full train-state
+    checkpoint written before this change (session 73) holds the dense M and does not resume;
+    learner exports and policies do.
     """
     return f"""<mujoco model="quadrotor">
-  <option timestep="{cfg.timestep}" integrator="Euler" gravity="0 0 {-GRAVITY}">
+  <option timestep="{cfg.timestep}" integrator="Euler" jacobian="sparse" gravity="0 0 {-GRAVITY}">
     <flag contact="disable" eulerdamp="disable"/>
   </option>
   <worldbody>{body_xml(cfg)}

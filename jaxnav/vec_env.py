@@ -12,11 +12,11 @@ resetting the whole batch. Both paths give identical states.
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 from brax.envs.base import State, Wrapper
 
 from jaxnav.env import NavEnv
@@ -121,21 +121,22 @@ def _put_rows(old: Any, new: Any, idx: jax.Array, pack_below: int = 64) -> Any:
     leaves (the forest) are scattered in place, where packing would copy them."""
     old_leaves, treedef = jax.tree.flatten(old)
     new_leaves = treedef.flatten_up_to(new)
-    out = [
-        o.at[idx].set(n, mode="drop") if not 0 < o[0].size < pack_below else None
-        for o, n in zip(old_leaves, new_leaves, strict=True)
-    ]
+    width = [math.prod(x.shape[1:]) for x in old_leaves]  # values per env
+    out: list[Any] = [None] * len(old_leaves)
     groups: dict[Any, list[int]] = {}
-    for i, o in enumerate(old_leaves):
-        if out[i] is None:
+    for i, (o, n) in enumerate(zip(old_leaves, new_leaves, strict=True)):
+        if 0 < width[i] < pack_below:
             groups.setdefault(o.dtype, []).append(i)
+        else:
+            out[i] = o.at[idx].set(n, mode="drop")
 
     def pack(leaves: list[jax.Array]) -> jax.Array:
         return jnp.concatenate([x.reshape(x.shape[0], -1) for x in leaves], axis=1)
 
     for ids in groups.values():
         flat = pack([old_leaves[i] for i in ids]).at[idx].set(pack([new_leaves[i] for i in ids]), mode="drop")
-        ends = np.cumsum([old_leaves[i][0].size for i in ids])
-        for i, start, end in zip(ids, ends - [old_leaves[i][0].size for i in ids], ends, strict=True):
-            out[i] = flat[:, start:end].reshape(old_leaves[i].shape)
+        end = 0
+        for i in ids:
+            end += width[i]
+            out[i] = flat[:, end - width[i] : end].reshape(old_leaves[i].shape)
     return treedef.unflatten(out)

@@ -1,7 +1,7 @@
 """The fewest bytes one PPO gradient step can move through the LiDAR encoder, layer by layer.
 
-    python -m benchmarks.bytes_floor                         # the paper network
-    python -m benchmarks.bytes_floor --measured-gb 259 --samples 1048576 --gb-per-s 2666
+    python -m benchmarks.bytes_floor                          # configs/paper.yaml's network
+    python -m benchmarks.bytes_floor --measured-gb 259 --gb-per-s 2666
 
 A floor, not a prediction: each activation is written once in the forward and read once by the
 next layer; in the backward each layer reads its output's gradient, its output (for the
@@ -20,6 +20,7 @@ import math
 import jax.numpy as jnp
 
 from benchmarks.common import print_table, write_json
+from jaxnav import config as config_lib
 from jaxnav.agents.networks import CONV_LAYOUT, NetworkConfig
 
 
@@ -53,30 +54,32 @@ def floor_bytes(cfg: NetworkConfig) -> list[dict]:
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--config", default="configs/paper.yaml")
     p.add_argument("--measured-gb", type=float, default=None, help="the update's GB per iteration (profile_kernels)")
-    p.add_argument("--samples", type=int, default=4 * 8192 * 32, help="sample-gradients per iteration")
     p.add_argument("--gb-per-s", type=float, default=None, help="a bandwidth to turn bytes into ms")
     p.add_argument("--json", default=None)
+    p.add_argument("overrides", nargs="*", help="key=value config overrides")
     args = p.parse_args()
-    cfg = NetworkConfig(compute_dtype="bfloat16")
-    rows = floor_bytes(cfg)
+    cfg = config_lib.load(args.config, args.overrides)
+    samples = cfg.ppo.batch_size * cfg.ppo.update_epochs  # sample-gradients per iteration
+    rows = floor_bytes(cfg.network)
     print_table(rows, ["layer", "x", "y", "act", "fwd_bytes", "bwd_bytes", "residual_bytes"])
     total = sum(r["fwd_bytes"] + r["bwd_bytes"] for r in rows)
     summary = dict(
         floor_kb_per_sample=total / 1e3,
         forward_floor_kb=sum(r["fwd_bytes"] for r in rows) / 1e3,
         residual_kb=sum(r["residual_bytes"] for r in rows) / 1e3,
-        floor_gb_per_iteration=total * args.samples / 1e9,
+        floor_gb_per_iteration=total * samples / 1e9,
     )
     if args.measured_gb:
-        summary["measured_kb_per_sample"] = args.measured_gb * 1e9 / args.samples / 1e3
+        summary["measured_kb_per_sample"] = args.measured_gb * 1e9 / samples / 1e3
         summary["measured_over_floor"] = args.measured_gb / summary["floor_gb_per_iteration"]
     if args.gb_per_s:
         summary["floor_ms_per_iteration"] = summary["floor_gb_per_iteration"] / args.gb_per_s * 1e3
     print()
     print_table([summary], list(summary))
     if args.json:
-        write_json(args.json, rows=rows, summary=summary, samples=args.samples)
+        write_json(args.json, config=args.config, overrides=args.overrides, rows=rows, summary=summary, samples=samples)
 
 
 if __name__ == "__main__":

@@ -93,12 +93,14 @@ def make_env(variant: str, base: EnvConfig) -> tuple[NavEnv, str]:
     if kind not in ("env", "env-no-reset", "physics", "lidar"):
         raise SystemExit(f"unknown variant {variant!r}")
     env = NavEnv(dataclasses.replace(base, lidar=dataclasses.replace(base.lidar, **lidar_changes)))
-    if variant.endswith("-eulerdamp"):  # MuJoCo's default, the model before session 56
+    eulerdamp = variant.endswith("-eulerdamp")
+    if eulerdamp:  # MuJoCo's default, the model before session 56
         env._mj_model.opt.disableflags &= ~int(mujoco.mjtDisableBit.mjDSBL_EULERDAMP)
     if jacobian:
         env._mj_model.opt.jacobian = getattr(mujoco.mjtJacobian, f"mjJAC_{jacobian.upper()}")
-    env._model = mjx.put_model(env._mj_model, impl="jax")
-    env._data0 = mjx.make_data(env._model, impl="jax")  # M's shape follows opt.jacobian
+    if eulerdamp or jacobian:  # the env's own MJX model and data no longer match its MjModel
+        env._model = mjx.put_model(env._mj_model, impl="jax")
+        env._data0 = mjx.make_data(env._model, impl="jax")  # M's shape follows opt.jacobian
     return env, kind
 
 

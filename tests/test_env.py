@@ -356,24 +356,19 @@ def test_put_rows_equals_a_scatter_per_leaf():
     set exactly the rows a per-leaf `.at[idx].set(mode="drop")` sets, padding indices dropped."""
     from jaxnav.vec_env import _put_rows
 
-    k = iter(jax.random.split(jax.random.key(0), 12))
     n = 6
-    old = {
-        "a": jax.random.normal(next(k), (n,)),
-        "b": jax.random.normal(next(k), (n, 3, 2)),
-        "wide": jax.random.normal(next(k), (n, 80)),
-        "i": jax.random.randint(next(k), (n, 2), 0, 100),
-        "flag": jax.random.bernoulli(next(k), 0.5, (n, 4)),
-        "empty": jnp.zeros((n, 0)),
+    # Narrow float, int and bool leaves (packed), a wide one (in place) and an empty one.
+    draw = {
+        "a": lambda k, m: jax.random.normal(k, (m,)),
+        "b": lambda k, m: jax.random.normal(k, (m, 3, 2)),
+        "wide": lambda k, m: jax.random.normal(k, (m, 80)),
+        "i": lambda k, m: jax.random.randint(k, (m, 2), 0, 100),
+        "flag": lambda k, m: jax.random.bernoulli(k, 0.5, (m, 4)),
+        "empty": lambda k, m: jnp.zeros((m, 0)),
     }
-    new = {
-        "a": jax.random.normal(next(k), (3,)),
-        "b": jax.random.normal(next(k), (3, 3, 2)),
-        "wide": jax.random.normal(next(k), (3, 80)),
-        "i": jax.random.randint(next(k), (3, 2), 0, 100),
-        "flag": jax.random.bernoulli(next(k), 0.5, (3, 4)),
-        "empty": jnp.zeros((3, 0)),
-    }
+    keys = jax.random.split(jax.random.key(0), 2 * len(draw))
+    old = {name: f(keys[2 * j], n) for j, (name, f) in enumerate(draw.items())}
+    new = {name: f(keys[2 * j + 1], 3) for j, (name, f) in enumerate(draw.items())}
     idx = jnp.array([4, 1, n])  # the last one pads: dropped
     got = jax.jit(_put_rows)(old, new, idx)
     want = jax.tree.map(lambda o, x: o.at[idx].set(x, mode="drop"), old, new)

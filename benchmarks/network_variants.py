@@ -14,6 +14,8 @@ standard convs, shifted depthwise convs), `bmm_cm` / `bmm_cm-bf16` (folded stand
 separable layers channel-major, each depthwise conv a batched matmul per channel), `flax-conv`
 (flax nn.Conv with feature_group_count for the depthwise layers), `mlp` (an MLP of about the same
 parameter count: the ceiling). A variant named twice is timed twice (run-to-run spread).
+A suffix `@K` takes each minibatch's gradient in K chunks (`ppo.grad_chunks=K`), e.g.
+`bmm_cm-bf16@4`.
 """
 
 from __future__ import annotations
@@ -28,7 +30,7 @@ import optax
 from benchmarks.common import bytes_accessed, compile_and_time, device_name, median, print_table, versions, write_json
 from jaxnav.agents import networks
 from jaxnav.agents.networks import CONV_LAYOUT, ActorCritic, NetworkConfig, count_params
-from jaxnav.agents.safe_ppo import PPOConfig, ppo_loss
+from jaxnav.agents.safe_ppo import PPOConfig, minibatch_grads
 
 
 class FlaxConvEncoder(nn.Module):
@@ -113,10 +115,16 @@ def main() -> None:
     args = p.parse_args()
     print(f"device {device_name()}  versions {versions()}")
     rows = []
-    cfg = PPOConfig()
     opt = optax.chain(optax.clip_by_global_norm(0.5), optax.adam(3e-4))
     for variant in args.variants:
-        net = make(variant)
+        name, _, chunks = variant.partition("@")
+        net = make(name)
+        cfg = PPOConfig(
+            num_envs=args.batch,
+            unroll_length=args.minibatches,
+            num_minibatches=args.minibatches,
+            grad_chunks=int(chunks or 1),
+        )
         params = net.init(jax.random.key(0), jnp.zeros((1, 157)))["params"]
         n = args.batch
         obs = jax.random.uniform(jax.random.key(1), (args.minibatches, n, 157))
@@ -134,7 +142,7 @@ def main() -> None:
             return net.apply({"params": params}, obs)[1].sum()  # noqa: B023  (used within the iteration)
 
         def grad(params, b):
-            return jax.grad(ppo_loss, has_aux=True)(params, net, b, jnp.asarray(0.1), cfg)[0]  # noqa: B023
+            return minibatch_grads(params, net, b, jnp.asarray(0.1), cfg)[0]  # noqa: B023
 
         def update(params, batch):
             def mb(carry, b):
@@ -157,7 +165,8 @@ def main() -> None:
             upd_samples_per_s=n * args.minibatches / median(ut),
         )
         if grad_bytes is not None:  # one minibatch's gradient, as XLA counts its bytes
-            row["grad_mb"] = grad_bytes / 1e6
+            # XLA's cost analysis counts a loop's body once: with @K, one chunk's, so times K.
+            row["grad_mb"] = grad_bytes * cfg.grad_chunks / 1e6
         if isinstance(net, _Patched):
             networks.LidarEncoder = net.original
         rows.append(row)

@@ -9,7 +9,8 @@ import pytest
 from helpers import run_on_two_cpu_devices
 
 from jaxnav.agents.networks import NetworkConfig, count_params, make_network
-from jaxnav.agents.safe_ppo import PPOConfig, compute_gae, dual_update, ppo_loss
+from jaxnav.agents.safe_ppo import PPOConfig, compute_gae, dual_update, minibatch_grads, ppo_loss
+from jaxnav.configlib import ConfigError
 
 # For tests of the training program's plumbing, not of the network: the small mlp encoder
 # compiles faster on CPU than the convs.
@@ -111,6 +112,42 @@ def test_clipped_loss_on_a_hand_computed_batch():
     ratio_a = np.minimum(ratio * np.array([1.0, -1.0]), np.clip(ratio, 0.8, 1.2) * np.array([1.0, -1.0]))
     assert float(aux["policy_loss"]) == pytest.approx(-ratio_a.mean(), rel=1e-5)
     assert float(plain) == pytest.approx(-ratio_a.mean() + 0.5 * 0.25, rel=1e-5)
+
+
+def test_chunked_minibatch_gradient_is_the_whole_minibatch_gradient():
+    """`grad_chunks` takes the mean of equal chunks' gradients, with the advantages standardised
+    over the whole minibatch: the same gradient and aux as one pass (the paper network, f32)."""
+    net, init = make_network(NetworkConfig())
+    params = init(jax.random.key(0))
+    n = 64
+    ks = jax.random.split(jax.random.key(1), 6)
+    batch = dict(
+        obs=jax.random.uniform(ks[0], (n, 157)),
+        u=jax.random.uniform(ks[1], (n, 3), minval=0.05, maxval=0.95),
+        log_prob=jax.random.normal(ks[2], (n,)),
+        # Chunks with unlike advantage statistics, so that per-chunk standardisation would show.
+        adv=jax.random.normal(ks[3], (n,)) * jnp.repeat(jnp.array([0.2, 1.0, 3.0, 0.5]), n // 4) + 1.0,
+        cost_adv=jax.random.normal(ks[4], (n,)) + jnp.repeat(jnp.arange(4.0), n // 4),
+        target=jax.random.normal(ks[5], (n,)),
+        cost_target=jax.random.uniform(ks[5], (n,)),
+    )
+    lam = jnp.asarray(0.3)
+    cfg1 = PPOConfig(num_envs=8, unroll_length=8, num_minibatches=1)
+    cfg4 = PPOConfig(num_envs=8, unroll_length=8, num_minibatches=1, grad_chunks=4)
+    g1, aux1 = jax.jit(lambda p, b: minibatch_grads(p, net, b, lam, cfg1))(params, batch)
+    g4, aux4 = jax.jit(lambda p, b: minibatch_grads(p, net, b, lam, cfg4))(params, batch)
+    for a, b in zip(jax.tree.leaves(g1), jax.tree.leaves(g4), strict=True):
+        np.testing.assert_allclose(b, a, rtol=1e-4, atol=1e-6 * float(jnp.abs(a).max()) + 1e-9)
+    for key in aux1:
+        assert float(aux4[key]) == pytest.approx(float(aux1[key]), rel=1e-5, abs=1e-7), key
+    # Standardising per chunk instead would change the gradient: the check above can fail.
+    chunks = jax.tree.map(lambda x: x.reshape(4, n // 4, *x.shape[1:]), batch)
+    naive = jax.jit(jax.vmap(lambda c: jax.grad(ppo_loss, has_aux=True)(params, net, c, lam, cfg1)[0]))(chunks)
+    leaves = zip(jax.tree.leaves(g1), jax.tree.leaves(naive), strict=True)
+    diff = max(float(jnp.abs(a - b.mean(0)).max() / jnp.abs(a).max()) for a, b in leaves)
+    assert diff > 1e-2
+    with pytest.raises(ConfigError, match=r"grad_chunks=3 must divide the minibatch size .* = 64"):
+        PPOConfig(num_envs=8, unroll_length=8, num_minibatches=1, grad_chunks=3)
 
 
 def test_network_matches_paper_size_and_ablation_is_larger():

@@ -52,6 +52,11 @@ class PPOConfig:
     beta_sampler: str = param("jax", choices=SAMPLERS)
     reward_scale: float = param(0.1, lo=0.0, lo_open=True, doc="rewards are scaled before GAE")
     normalize_advantage: bool = param(True)
+    # Each minibatch's gradient taken as the mean over this many equal chunks of it, one after
+    # another (a scan): the same gradient (every loss term is a mean over samples, and the
+    # advantages are standardised over the whole minibatch first), with each chunk's
+    # activations a chunk's size, which may keep them in the GPU's L2 between kernels.
+    grad_chunks: int = param(1, lo=1, doc="chunks per minibatch gradient (must divide the minibatch)")
     safe: bool = param(True, doc="PPO-Lagrangian; False is plain PPO")
     lambda_init: float = param(0.0, lo=0.0)
     # 0.05: lambda rises ~4e-4 per iteration at 300 obstacles. 0.2 (tried with lambda_h = 5)
@@ -68,6 +73,11 @@ class PPOConfig:
         if batch % self.num_minibatches:
             raise ConfigError(
                 f"PPOConfig.num_minibatches={self.num_minibatches} must divide num_envs * unroll_length = {batch}"
+            )
+        if (batch // self.num_minibatches) % self.grad_chunks:
+            raise ConfigError(
+                f"PPOConfig.grad_chunks={self.grad_chunks} must divide the minibatch size "
+                f"num_envs * unroll_length / num_minibatches = {batch // self.num_minibatches}"
             )
 
     @property
@@ -180,6 +190,25 @@ def ppo_loss(
         "clip_fraction": jnp.mean(jnp.abs(ratio - 1.0) > cfg.clip_eps),
     }
     return total, aux
+
+
+def minibatch_grads(
+    params: Any, net: ActorCritic, batch: dict[str, jax.Array], lagrange: jax.Array, cfg: PPOConfig
+) -> tuple[Any, dict[str, jax.Array]]:
+    """Gradient of `ppo_loss` over one minibatch, and its aux; with `cfg.grad_chunks` > 1, the
+    mean of the chunks' gradients and aux (equal in exact arithmetic: each is a mean over
+    samples, and the chunks are of equal size)."""
+    grad = jax.grad(ppo_loss, has_aux=True)
+    k = cfg.grad_chunks
+    if k == 1:
+        return grad(params, net, batch, lagrange, cfg)
+    if cfg.normalize_advantage:
+        # Standardised over the whole minibatch, as without chunks, not per chunk.
+        batch = {**batch, "adv": _standardize(batch["adv"]), "cost_adv": _standardize(batch["cost_adv"])}
+        cfg = dataclasses.replace(cfg, normalize_advantage=False)
+    chunks = jax.tree.map(lambda x: x.reshape(k, x.shape[0] // k, *x.shape[1:]), batch)
+    _, per_chunk = jax.lax.scan(lambda _, c: (None, grad(params, net, c, lagrange, cfg)), None, chunks)
+    return jax.tree.map(lambda x: x.mean(0), per_chunk)
 
 
 def make_optimizer(cfg: PPOConfig, total_updates: int) -> optax.GradientTransformation:
@@ -373,7 +402,7 @@ def make_program(
 
             def minibatch(carry, b):
                 params, opt_state = carry
-                grads, aux = jax.grad(ppo_loss, has_aux=True)(params, net, b, lagrange, cfg)
+                grads, aux = minibatch_grads(params, net, b, lagrange, cfg)
                 updates, opt_state = optimizer.update(grads, opt_state, params)
                 aux["grad_norm"] = optax.global_norm(grads)
                 return (optax.apply_updates(params, updates), opt_state), aux

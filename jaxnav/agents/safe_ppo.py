@@ -54,8 +54,8 @@ class PPOConfig:
     normalize_advantage: bool = param(True)
     # Each minibatch's gradient taken as the mean over this many equal chunks of it, one after
     # another (a scan): the same gradient (every loss term is a mean over samples, and the
-    # advantages are standardised over the whole minibatch first), with each chunk's
-    # activations a chunk's size, which may keep them in the GPU's L2 between kernels.
+    # advantages are standardised over the whole minibatch first) in less memory. Slower: on
+    # one H100, 4 chunks ran training 0.74x with 0.66x the peak memory (RESULTS.md, session 74).
     grad_chunks: int = param(1, lo=1, doc="chunks per minibatch gradient (must divide the minibatch)")
     safe: bool = param(True, doc="PPO-Lagrangian; False is plain PPO")
     lambda_init: float = param(0.0, lo=0.0)

@@ -9,8 +9,9 @@
 #    compiles cold, the others mostly load from the persistent cache);
 # 0. with ENV=1, first the environment alone (`benchmarks.env_throughput`, 16,384 envs): base,
 #    candidate, base, candidate (about 30 s each), for a candidate in the env.
-# The tree is the committed one (`git checkout -- jaxnav` between runs), with the patch applied
-# for the candidate's runs, and left as committed at the end.
+# The base is `jaxnav/` as the command found it (copied aside and put back before every run and at
+# the end), with the patch applied for the candidate's runs. Not `git checkout`: the device's copy
+# of `.git` may name an older commit than the tree it was sent (session 74 lost an A/B to that).
 #   PATCH=benchmarks/candidates/NAME.patch bash benchmarks/gpu_patch_ab.sh
 # Each run's JSON goes to $RUNS, and after every run `benchmarks.ab_summary` rewrites $OUT/ab.json
 # (all runs so far, each part's means and candidate / base ratios) and prints the table at the
@@ -31,8 +32,11 @@ mkdir -p "$OUT"
 rm -rf "$RUNS" && mkdir -p "$RUNS"
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader 2>/dev/null
 git log --oneline -1
-git diff --quiet -- jaxnav || { echo "jaxnav/ has uncommitted changes: commit them first"; exit 1; }
 git apply --check "$PATCH" || exit 1
+BASE=$RUNS/jaxnav_base
+cp -a jaxnav "$BASE"
+restore() { rm -rf jaxnav && cp -a "$BASE" jaxnav; }
+trap restore EXIT
 t0=$(date +%s)
 n=0
 # ab NAME "SETTINGS" FIRST_TIMEOUT TIMEOUT BENCHMARK ARGS: one fresh process per setting, in order,
@@ -41,8 +45,8 @@ ab() {
   local name=$1 settings=$2 limit=$3 next=$4 bench=$5 args=$6 v
   for v in $settings; do
     n=$((n + 1))
-    git checkout -q -- jaxnav
-    if [ "$v" = cand ]; then git apply "$PATCH" || exit 1; git diff --shortstat -- jaxnav; fi
+    restore
+    if [ "$v" = cand ]; then git apply "$PATCH" || exit 1; git apply --stat "$PATCH" | tail -1; fi
     echo "== $name, $v ($n)"
     # shellcheck disable=SC2086
     timeout "$limit" python -m "$bench" $args --json "$RUNS/${name}_${n}_$v.json"
@@ -58,6 +62,6 @@ if [ "${TT:-1}" != 0 ]; then
   # The first training process compiles cold: it ran past 85 s on a fresh machine in session 65.
   ab tt "cand base cand base" 130 80 benchmarks.train_throughput "$TT_ARGS"
 fi
-git checkout -q -- jaxnav
+restore
 echo "== candidate / base (means; pairs: each side-by-side pair of runs)"
 python -m benchmarks.ab_summary "$RUNS" --json "$AB_JSON"

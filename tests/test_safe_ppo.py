@@ -120,7 +120,7 @@ def test_chunked_minibatch_gradient_is_the_whole_minibatch_gradient():
     net, init = make_network(NetworkConfig())
     params = init(jax.random.key(0))
     n = 64
-    ks = jax.random.split(jax.random.key(1), 6)
+    ks = jax.random.split(jax.random.key(1), 7)
     batch = dict(
         obs=jax.random.uniform(ks[0], (n, 157)),
         u=jax.random.uniform(ks[1], (n, 3), minval=0.05, maxval=0.95),
@@ -129,7 +129,7 @@ def test_chunked_minibatch_gradient_is_the_whole_minibatch_gradient():
         adv=jax.random.normal(ks[3], (n,)) * jnp.repeat(jnp.array([0.2, 1.0, 3.0, 0.5]), n // 4) + 1.0,
         cost_adv=jax.random.normal(ks[4], (n,)) + jnp.repeat(jnp.arange(4.0), n // 4),
         target=jax.random.normal(ks[5], (n,)),
-        cost_target=jax.random.uniform(ks[5], (n,)),
+        cost_target=jax.random.uniform(ks[6], (n,)),
     )
     lam = jnp.asarray(0.3)
     cfg1 = PPOConfig(num_envs=8, unroll_length=8, num_minibatches=1)

@@ -421,11 +421,14 @@ def export_policy(run_dir_or_checkpoint: str | Path, dst: str | Path, note: str 
     `dst/README.md` (e.g. the training command).
     """
     run_dir, step = _find_run(Path(run_dir_or_checkpoint))
+    if step is None:
+        with manager(run_dir) as src:
+            step = src.latest_step()
+    # Loaded with no manager of ours open on the run (load_policy opens its own).
+    policy = load_policy(run_dir / CHECKPOINT_DIR / str(step))
+    if not learner:
+        return save_policy(dst, policy.params, policy.config, step=step, note=note)
     with manager(run_dir) as src:
-        step = src.latest_step() if step is None else step
-        policy = load_policy(run_dir / CHECKPOINT_DIR / str(step))
-        if not learner:
-            return save_policy(dst, policy.params, policy.config, step=step, note=note)
         if not has_item(src, step, "learner"):
             raise FileNotFoundError(f"checkpoint {step} of {str(run_dir)!r} has no learner state to export")
         meta = _saved(src, step, "learner")

@@ -330,6 +330,7 @@ def test_removed_network_options_load_only_at_the_value_that_still_runs():
 
 TWO_DEVICES = textwrap.dedent(
     """
+    import sys
     import jax, numpy as np
     from jaxnav import config as C
     from jaxnav.train import build_program
@@ -338,7 +339,7 @@ TWO_DEVICES = textwrap.dedent(
     # The small mlp encoder: sharding is what is tested, and it compiles faster than the convs.
     cfg = C.load("configs/smoke.yaml", ["ppo.num_envs=8", "ppo.unroll_length=8", "ppo.num_minibatches=2",
                                          "ppo.update_epochs=2", "ppo.lambda_init=0.3",
-                                         "network.encoder=mlp", "network.mlp_hidden=32"])
+                                         "network.encoder=mlp", "network.mlp_hidden=32", *sys.argv[1:]])
     out = []
     for devs in (jax.devices()[:1], jax.devices()):
         prog = build_program(cfg, mesh=data_mesh(devs))
@@ -360,8 +361,9 @@ TWO_DEVICES = textwrap.dedent(
 
 
 @pytest.mark.slow  # two CPU "devices" compile the program twice: about 2 minutes
-def test_two_devices_give_the_same_update_as_one():
-    r = run_on_two_cpu_devices(TWO_DEVICES)
+@pytest.mark.parametrize("overrides", [[], ["ppo.grad_chunks=2"]], ids=["one-pass", "grad-chunks"])
+def test_two_devices_give_the_same_update_as_one(overrides):
+    r = run_on_two_cpu_devices(TWO_DEVICES, *overrides)
     assert r.returncode == 0, r.stdout + r.stderr[-3000:]
 
 

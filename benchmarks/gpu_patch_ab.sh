@@ -36,7 +36,7 @@ git apply --check "$PATCH" || exit 1
 BASE=$RUNS/jaxnav_base
 cp -a jaxnav "$BASE"
 restore() { rm -rf jaxnav && cp -a "$BASE" jaxnav; }
-trap restore EXIT
+trap restore EXIT  # also at the end: jaxnav/ is left as found
 t0=$(date +%s)
 n=0
 # ab NAME "SETTINGS" FIRST_TIMEOUT TIMEOUT BENCHMARK ARGS: one fresh process per setting, in order,
@@ -62,6 +62,5 @@ if [ "${TT:-1}" != 0 ]; then
   # The first training process compiles cold: it ran past 85 s on a fresh machine in session 65.
   ab tt "cand base cand base" 130 80 benchmarks.train_throughput "$TT_ARGS"
 fi
-restore
 echo "== candidate / base (means; pairs: each side-by-side pair of runs)"
 python -m benchmarks.ab_summary "$RUNS" --json "$AB_JSON"

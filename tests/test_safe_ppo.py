@@ -142,7 +142,7 @@ def test_chunked_minibatch_gradient_is_the_whole_minibatch_gradient():
         assert float(aux4[key]) == pytest.approx(float(aux1[key]), rel=1e-5, abs=1e-7), key
     # Standardising per chunk instead would change the gradient: the check above can fail.
     chunks = jax.tree.map(lambda x: x.reshape(4, n // 4, *x.shape[1:]), batch)
-    naive = jax.jit(jax.vmap(lambda c: jax.grad(ppo_loss, has_aux=True)(params, net, c, lam, cfg1)[0]))(chunks)
+    naive = jax.jit(jax.vmap(lambda c: minibatch_grads(params, net, c, lam, cfg1)[0]))(chunks)
     leaves = zip(jax.tree.leaves(g1), jax.tree.leaves(naive), strict=True)
     diff = max(float(jnp.abs(a - b.mean(0)).max() / jnp.abs(a).max()) for a, b in leaves)
     assert diff > 1e-2

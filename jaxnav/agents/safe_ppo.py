@@ -162,14 +162,13 @@ def ppo_loss(
 ) -> tuple[jax.Array, dict[str, jax.Array]]:
     """Clipped surrogate on A_R - lambda A_C (over 1 + lambda), value losses, entropy bonus.
 
-    batch: obs [N, D], u [N, 3], log_prob, adv, cost_adv, target, cost_target [N].
+    batch: obs [N, D], u [N, 3], log_prob, adv, cost_adv, target, cost_target [N]. The advantages
+    are taken as given: `minibatch_grads` standardises them over the minibatch first.
     """
     dist, value, cost_value = net.apply({"params": params}, batch["obs"])
     log_ratio = dist.log_prob(batch["u"]) - batch["log_prob"]
     ratio = jnp.exp(log_ratio)
     adv, cost_adv = batch["adv"], batch["cost_adv"]
-    if cfg.normalize_advantage:
-        adv, cost_adv = _standardize(adv), _standardize(cost_adv)
     if cfg.safe:
         adv = (adv - lagrange * cost_adv) / (1.0 + lagrange)
     clipped = jnp.clip(ratio, 1.0 - cfg.clip_eps, 1.0 + cfg.clip_eps)
@@ -195,17 +194,16 @@ def ppo_loss(
 def minibatch_grads(
     params: Any, net: ActorCritic, batch: dict[str, jax.Array], lagrange: jax.Array, cfg: PPOConfig
 ) -> tuple[Any, dict[str, jax.Array]]:
-    """Gradient of `ppo_loss` over one minibatch, and its aux; with `cfg.grad_chunks` > 1, the
-    mean of the chunks' gradients and aux (equal in exact arithmetic: each is a mean over
-    samples, and the chunks are of equal size)."""
+    """Gradient of `ppo_loss` over one minibatch, and its aux, the advantages standardised over
+    the whole minibatch (`normalize_advantage`). With `cfg.grad_chunks` > 1, the mean of the
+    chunks' gradients and aux (equal in exact arithmetic: each is a mean over samples, and the
+    chunks are of equal size)."""
+    if cfg.normalize_advantage:  # data, not params: outside the gradient, before any chunking
+        batch = {**batch, "adv": _standardize(batch["adv"]), "cost_adv": _standardize(batch["cost_adv"])}
     grad = jax.grad(ppo_loss, has_aux=True)
     k = cfg.grad_chunks
     if k == 1:
         return grad(params, net, batch, lagrange, cfg)
-    if cfg.normalize_advantage:
-        # Standardised over the whole minibatch, as without chunks, not per chunk.
-        batch = {**batch, "adv": _standardize(batch["adv"]), "cost_adv": _standardize(batch["cost_adv"])}
-        cfg = dataclasses.replace(cfg, normalize_advantage=False)
     chunks = jax.tree.map(lambda x: x.reshape(k, x.shape[0] // k, *x.shape[1:]), batch)
     _, per_chunk = jax.lax.scan(lambda _, c: (None, grad(params, net, c, lagrange, cfg)), None, chunks)
     return jax.tree.map(lambda x: x.mean(0), per_chunk)

@@ -297,7 +297,8 @@ class NavEnv(Env):
         # Unrolled, so that the policy step runs no inner loop on the GPU and XLA may fuse across
         # substeps. Shipped with the sparse mass matrix and the packed reset scatter: together
         # 1.32x the env and 1.085x training on one H200, for about 14 s more compile (RESULTS.md,
-        # session 73; on the CPU the unroll is most of that compile).
+        # session 73; on the CPU the unroll is most of that compile). Rolled again, the env ran
+        # 0.854x and training 0.977x on one H100, for 6.7 s less env compile (session 75).
         return jax.lax.scan(substep, data, None, length=self.config.policy_substeps, unroll=True)[0]
 
     def _scan(self, world: forest.Forest, data: mjx.Data) -> tuple[jax.Array, jax.Array]:

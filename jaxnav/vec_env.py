@@ -8,6 +8,12 @@ Drawing a world costs about as much as a step, and only a few envs finish per st
 are computed for at most `reset_slots` finished envs (gathered, reset, scattered back, the
 state's narrow leaves packed into one scatter per dtype); a step where more finish falls back to
 resetting the whole batch. Both paths give identical states.
+
+Two batch-wide branches make a step's cost depend on the data: the cull's candidate lists are
+remade for the whole batch when any drone nears its list's margin, and the whole batch is reset
+when more than `reset_slots` envs finish. `info["lists_remade"]` and `info["reset_all"]` (1.0 or
+0.0, the same in every env of the batch) say which ran in the step just taken, so the trainer
+can log how often each does.
 """
 
 from __future__ import annotations
@@ -22,19 +28,25 @@ from brax.envs.base import State, Wrapper
 from jaxnav.env import NavEnv
 
 # Keys of the fresh episode's info that replace the finished one's; the rest (truncation,
-# cost, final_obs) describe the step just taken.
-_STEP_KEYS = ("truncation", "cost", "final_obs")
+# cost, final_obs and the branch flags) describe the step just taken.
+_STEP_KEYS = ("truncation", "cost", "final_obs", "lists_remade", "reset_all")
 
 
 def batch_step(env: NavEnv, state: State, action: jax.Array) -> State:
     """`env.step` over a leading batch axis (no reset). The cull's candidate lists are remade
     for the whole batch at once, and only when due, instead of being ranked per env every step."""
+    return _batch_step(env, state, action)[0]
+
+
+def _batch_step(env: NavEnv, state: State, action: jax.Array) -> tuple[State, jax.Array]:
+    """`batch_step`, and whether it remade the candidate lists (a bool scalar)."""
+    due = jnp.zeros((), bool)
     if env.config.candidate_slots:
-        state = _remake_candidates_if_due(env, state)
-    return jax.vmap(lambda s, a: env._step(s, a, remake_candidates=False))(state, action)
+        state, due = _remake_candidates_if_due(env, state)
+    return jax.vmap(lambda s, a: env._step(s, a, remake_candidates=False))(state, action), due
 
 
-def _remake_candidates_if_due(env: NavEnv, state: State) -> State:
+def _remake_candidates_if_due(env: NavEnv, state: State) -> tuple[State, jax.Array]:
     """Remake every env's cull candidates, in one batch, when any drone may end this step
     its list's margin from where the list was made. A step flies |v| dt plus under 2 mm
     (tilt-limited acceleration), so 2 |v| dt + 5 cm bounds it."""
@@ -49,7 +61,7 @@ def _remake_candidates_if_due(env: NavEnv, state: State) -> State:
         lambda: jax.vmap(env._candidate_list)(state.info["forest"], d.qpos[:, :3]),
         lambda: env._list_of(state.info),
     )
-    return state.replace(info={**state.info, **lists})
+    return state.replace(info={**state.info, **lists}), due
 
 
 class VecNavEnv(Wrapper):
@@ -67,16 +79,19 @@ class VecNavEnv(Wrapper):
         n = jnp.broadcast_to(jnp.asarray(n, jnp.int32), (self.num_envs,))
         state = jax.vmap(self.env.reset)(jax.random.split(rng, self.num_envs), n)
         state.info["final_obs"] = state.obs
+        state.info["lists_remade"] = state.info["reset_all"] = jnp.zeros(self.num_envs)
         return state
 
     def step(self, state: State, action: jax.Array) -> State:
         """Step all envs; those that finished restart in a fresh world (same density)."""
-        state = batch_step(self.env, state, action)
-        state.info["final_obs"] = state.obs
+        state, remade = _batch_step(self.env, state, action)
         done = state.done.astype(bool)
+        every = jnp.sum(done) > self.reset_slots if self.reset_slots < self.num_envs else jnp.ones((), bool)
+        flag = lambda b: jnp.broadcast_to(b.astype(jnp.float32), (self.num_envs,))  # noqa: E731
+        state.info.update(final_obs=state.obs, lists_remade=flag(remade), reset_all=flag(every))
         if self.reset_slots >= self.num_envs:
             return self._reset_all(state, done)
-        return jax.lax.cond(jnp.sum(done) > self.reset_slots, self._reset_all, self._reset_some, state, done)
+        return jax.lax.cond(every, self._reset_all, self._reset_some, state, done)
 
     def _fresh(self, state: State, idx: jax.Array) -> tuple[tuple, jax.Array]:
         """Fresh episodes for envs `idx`: (pipeline_state, obs, info parts), next rng."""

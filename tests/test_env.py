@@ -237,15 +237,21 @@ def test_compact_reset_equals_full_reset(slots):
     # Episodes end at different steps per env: envs 0 and 1 crash into the ground early.
     actions = jnp.array([[0.0, 0.0, -1.0], [0.0, 0.0, -1.0], [0.0, 0.0, 0.0], [1.0, 0.0, 0.0]])
     step_full, step_some = jax.jit(full.step), jax.jit(some.step)
-    dones = 0.0
+    dones, overflows = 0.0, 0
     for _ in range(25):
         s_full, s_some = step_full(s_full, actions), step_some(s_some, actions)
         dones += float(s_full.done.sum())
+        # The flag of the whole-batch path: always for `full`, past `slots` finished for `some`.
+        overflow = float(s_some.done.sum()) > slots
+        overflows += overflow
+        np.testing.assert_array_equal(np.asarray(s_some.info.pop("reset_all")), float(overflow))
+        np.testing.assert_array_equal(np.asarray(s_full.info.pop("reset_all")), 1.0)
+        s_full.info["reset_all"] = s_some.info["reset_all"] = jnp.zeros(4)
         for a, b in zip(jax.tree.leaves(s_full), jax.tree.leaves(s_some), strict=True):
             a = jax.random.key_data(a) if jax.dtypes.issubdtype(a.dtype, jax.dtypes.prng_key) else a
             b = jax.random.key_data(b) if jax.dtypes.issubdtype(b.dtype, jax.dtypes.prng_key) else b
             np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
-    assert dones >= 8  # both the compact and the overflow path ran
+    assert dones >= 8 and overflows >= 1  # both the compact and the overflow path ran
 
 
 def test_replacing_counts_refills_the_forest_config():
@@ -288,7 +294,11 @@ def test_candidate_lists_give_the_same_steps():
         s_base, s_cand = step_base(s_base, a), step_cand(s_cand, a)
         _same_state(s_base, s_cand)
         kept = np.asarray(s_cand.done) == 0
-        remade += bool(np.any(np.asarray(s_cand.info["anchor"])[kept] != anchor[kept]))
+        moved = bool(np.any(np.asarray(s_cand.info["anchor"])[kept] != anchor[kept]))
+        remade += moved
+        # The step's flag says whether the batch-wide remake ran: the trainer logs it.
+        np.testing.assert_array_equal(np.asarray(s_cand.info["lists_remade"]), float(moved))
+        np.testing.assert_array_equal(np.asarray(s_base.info["lists_remade"]), 0.0)  # no lists
         dones += float(s_cand.done.sum())
         if t < 95:  # NavEnv.step alone (no auto-reset): remade per env
             s_single = step_single(s_single, a)

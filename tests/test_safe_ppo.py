@@ -383,7 +383,7 @@ def test_rollout_next_values_are_values_of_the_true_next_states():
     # Stagger the episode clocks: 12 envs time out together, 4 alone, at different steps.
     steps = jnp.asarray([0] * 12 + [3, 6, 9, 12], state.env_state.info["steps"].dtype)
     state = state.replace(env_state=state.env_state.replace(info={**state.env_state.info, "steps": steps}))
-    _, _, _, traj = jax.jit(prog.rollout)(state.params, state.env_state, state.episode, jax.random.key(4))
+    _, _, sums, traj = jax.jit(prog.rollout)(state.params, state.env_state, state.episode, jax.random.key(4))
     from jaxnav.env import NavEnv
     from jaxnav.vec_env import VecNavEnv
 
@@ -391,9 +391,11 @@ def test_rollout_next_values_are_values_of_the_true_next_states():
     step = jax.jit(env.step)
     value = jax.jit(lambda o: prog.policy(state.params, o)[1])
     s = state.env_state
-    truncations = []
+    truncations, resets_all, remakes = [], 0, 0
     for t in range(cfg.ppo.unroll_length):
         s = step(s, to_action(traj.u[t]))
+        resets_all += int(np.sum(np.asarray(traj.done[t])) > env.reset_slots)
+        remakes += int(np.asarray(s.info["lists_remade"])[0])
         ref = np.asarray(value(s.info["final_obs"]))
         boot = np.asarray(traj.terminated[t]) == 0  # where the next value enters the TD target
         truncations.append(int(np.sum(np.asarray(traj.done[t]) * (1 - np.asarray(traj.terminated[t])))))
@@ -401,6 +403,10 @@ def test_rollout_next_values_are_values_of_the_true_next_states():
     # Both paths ran: a step where more envs truncated than the gathered forward holds (8),
     # and steps with a few.
     assert max(truncations) > 8 and any(0 < n <= 8 for n in truncations), truncations
+    # The rollout counts the steps that took each batch-wide branch (logged as `*_frac`).
+    assert env.reset_slots == 8 and resets_all >= 1
+    assert float(sums["full_bootstrap"]) == sum(n > 8 for n in truncations)
+    assert float(sums["reset_all"]) == resets_all and float(sums["lists_remade"]) == remakes
 
 
 def test_flat_optimizer_takes_the_same_steps_as_the_per_leaf_one():

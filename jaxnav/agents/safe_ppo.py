@@ -216,6 +216,8 @@ def make_optimizer(cfg: PPOConfig, total_updates: int) -> optax.GradientTransfor
 
 
 EPISODE_METRICS = ("success", "collision", "abnormal", "timeout")
+# `VecNavEnv`'s flags of its batch-wide branches (vec_env.py), logged as fractions of steps.
+BRANCH_FLAGS = ("lists_remade", "reset_all")
 
 
 class Program(NamedTuple):
@@ -306,6 +308,8 @@ def make_program(
         return jax.lax.with_sharding_constraint(state, state_shardings(mesh, state))
 
     def rollout(params, env_state, episode, key):
+        flags = [k for k in BRANCH_FLAGS if k in env_state.info]  # an env without them logs none
+
         def step(carry, k):
             env_state, ep, sums = carry
             k_act, _ = jax.random.split(k)
@@ -325,6 +329,8 @@ def make_program(
             ep_cost = ep.cost + nxt.info["cost"]
             ep_len = ep.length + 1.0
             sums = {
+                **{k: sums[k] + jnp.mean(nxt.info[k]) for k in flags},
+                "full_bootstrap": sums["full_bootstrap"] + bootstraps_all(truncated),
                 "episodes": sums["episodes"] + done.sum(),
                 "return": sums["return"] + (ep_ret * done).sum(),
                 "episode_cost": sums["episode_cost"] + (ep_cost * done).sum(),
@@ -350,6 +356,7 @@ def make_program(
 
         zero = jnp.zeros(())
         sums0 = {k: zero for k in ("episodes", "return", "episode_cost", "length", *EPISODE_METRICS)}
+        sums0.update({k: zero for k in ("full_bootstrap", *flags)})
         (env_state, episode, sums), traj = jax.lax.scan(
             step, (env_state, episode, sums0), jax.random.split(key, cfg.unroll_length)
         )
@@ -367,6 +374,10 @@ def make_program(
         return env_state, episode, sums, traj
 
     trunc_slots = min(cfg.num_envs, max(8, cfg.num_envs // 64))
+
+    def bootstraps_all(truncated):
+        """Whether `truncated_values` forwards the whole batch (more than `trunc_slots` truncated)."""
+        return jnp.sum(truncated > 0) > trunc_slots
 
     def truncated_values(params, final_obs, truncated):
         """(V, V_C) of final_obs where `truncated` (0 elsewhere): a gathered forward of at most
@@ -387,7 +398,7 @@ def make_program(
             _, v, c = policy(params, final_obs)
             return v * truncated, c * truncated
 
-        return jax.lax.cond(jnp.sum(truncated > 0) > trunc_slots, every, some, None)
+        return jax.lax.cond(bootstraps_all(truncated), every, some, None)
 
     def update(params, opt_state, lagrange, batch, key):
         n = cfg.batch_size
@@ -444,6 +455,9 @@ def make_program(
             "episode_length": sums["length"] / episodes,
             **{f"{k}_rate": sums[k] / episodes for k in EPISODE_METRICS},
             "num_obstacles": jnp.mean(env_state.info["num_obstacles"].astype(jnp.float32)),
+            # Fractions of the rollout's steps that took a batch-wide branch, which costs more
+            # than the usual step: a chunk that runs slow for its data shows which.
+            **{f"{k}_frac": sums[k] / cfg.unroll_length for k in ("full_bootstrap", *BRANCH_FLAGS) if k in sums},
         }
         new = state.replace(
             params=params,

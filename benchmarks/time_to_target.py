@@ -137,8 +137,17 @@ def precompile(cfg: config_lib.TrainConfig) -> None:
     prog = build_program(cfg)
     key = jax.random.key(cfg.seed)
     like = state_like(prog, key)
+    # Printed with wall-clock times: a compile autotunes on the card that trains meanwhile, so
+    # chunks that ran slow (metrics.jsonl: call_started + wall_s) can be set beside it.
+    t0 = time.time()
     compile_init(prog, key, like)
+    t1 = time.time()
     compile_chunk(prog, like, chunk_length(0, stage_ends(cfg), cfg.chunk_iterations))
+    t2 = time.time()
+    print(
+        f"compiled the next phase ahead: init {t1 - t0:.1f} s, chunk {t2 - t1:.1f} s (epoch {t0:.1f} to {t2:.1f})",
+        flush=True,
+    )
 
 
 def _start_precompile(cfg: config_lib.TrainConfig) -> threading.Thread:

@@ -111,6 +111,8 @@ def test_the_next_phase_compiled_ahead_is_loaded_from_the_cache(tmp_path):
     assert "cache hit for 'jit_run'" not in log[: log.index("phase 1-finetune")]
     assert "cache hit for 'jit_run'" in phase1
     assert any((run / "jax_cache").iterdir())
+    # The ahead compile logs its times before phase 1 starts (to set beside slow chunks).
+    assert "compiled the next phase ahead: init" in log[: log.index("phase 1-finetune")]
 
 
 def test_max_phases_must_be_positive(tmp_path, capsys):

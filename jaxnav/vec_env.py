@@ -5,15 +5,16 @@ here draws a new forest, start, goal and heading from its own key. The step's la
 observation is kept in `info["final_obs"]` so the trainer can bootstrap truncated episodes.
 
 Drawing a world costs about as much as a step, and only a few envs finish per step, so resets
-are computed for at most `reset_slots` finished envs (gathered, reset, scattered back, the
-state's narrow leaves packed into one scatter per dtype); a step where more finish falls back to
-resetting the whole batch. Both paths give identical states.
+are computed for `reset_slots` finished envs at a time (gathered, reset, scattered back, the
+state's narrow leaves packed into one scatter per dtype); a step where more finish takes more
+passes. Each env's fresh episode depends only on its own key, so the states are the same as
+resetting the whole batch.
 
 Two batch-wide branches make a step's cost depend on the data: the cull's candidate lists are
-remade for the whole batch when any drone nears its list's margin, and the whole batch is reset
-when more than `reset_slots` envs finish. `info["lists_remade"]` and `info["reset_all"]` (1.0 or
-0.0, the same in every env of the batch) say which ran in the step just taken, so the trainer
-can log how often each does.
+remade for the whole batch when any drone nears its list's margin, and the reset takes more
+than one pass when more than `reset_slots` envs finish. `info["lists_remade"]` and
+`info["reset_overflow"]` (1.0 or 0.0, the same in every env of the batch) say which happened in
+the step just taken, so the trainer can log how often each does.
 """
 
 from __future__ import annotations
@@ -29,7 +30,7 @@ from jaxnav.env import NavEnv
 
 # Keys of the fresh episode's info that replace the finished one's; the rest (truncation,
 # cost, final_obs and the branch flags) describe the step just taken.
-_STEP_KEYS = ("truncation", "cost", "final_obs", "lists_remade", "reset_all")
+_STEP_KEYS = ("truncation", "cost", "final_obs", "lists_remade", "reset_overflow")
 
 
 def batch_step(env: NavEnv, state: State, action: jax.Array) -> State:
@@ -79,19 +80,29 @@ class VecNavEnv(Wrapper):
         n = jnp.broadcast_to(jnp.asarray(n, jnp.int32), (self.num_envs,))
         state = jax.vmap(self.env.reset)(jax.random.split(rng, self.num_envs), n)
         state.info["final_obs"] = state.obs
-        state.info["lists_remade"] = state.info["reset_all"] = jnp.zeros(self.num_envs)
+        state.info["lists_remade"] = state.info["reset_overflow"] = jnp.zeros(self.num_envs)
         return state
 
     def step(self, state: State, action: jax.Array) -> State:
         """Step all envs; those that finished restart in a fresh world (same density)."""
         state, remade = _batch_step(self.env, state, action)
         done = state.done.astype(bool)
-        every = jnp.sum(done) > self.reset_slots if self.reset_slots < self.num_envs else jnp.ones((), bool)
+        overflow = jnp.sum(done) > self.reset_slots
         flag = lambda b: jnp.broadcast_to(b.astype(jnp.float32), (self.num_envs,))  # noqa: E731
-        state.info.update(final_obs=state.obs, lists_remade=flag(remade), reset_all=flag(every))
+        state.info.update(final_obs=state.obs, lists_remade=flag(remade), reset_overflow=flag(overflow))
         if self.reset_slots >= self.num_envs:
             return self._reset_all(state, done)
-        return jax.lax.cond(every, self._reset_all, self._reset_some, state, done)
+
+        # Up to `reset_slots` finished envs a pass, one pass unless more finished: the program
+        # holds one copy of the reset, where a `cond` with a fallback to resetting the whole batch
+        # held two. Training ran 1.047x with it on one H100 (one pair of processes; RESULTS.md,
+        # session 75), and the CPU compile of the training program fell 12%.
+        def reset_pass(carry: tuple[State, jax.Array]) -> tuple[State, jax.Array]:
+            state, left = carry
+            idx = jnp.nonzero(left, size=self.reset_slots, fill_value=self.num_envs)[0]
+            return self._reset_some(state, idx), left.at[idx].set(False, mode="drop")
+
+        return jax.lax.while_loop(lambda c: jnp.any(c[1]), reset_pass, (state, done))[0]
 
     def _fresh(self, state: State, idx: jax.Array) -> tuple[tuple, jax.Array]:
         """Fresh episodes for envs `idx`: (pipeline_state, obs, info parts), next rng."""
@@ -118,8 +129,7 @@ class VecNavEnv(Wrapper):
         parts = jax.tree.map(pick, fresh, self._parts(state))
         return self._assemble(state, parts, pick(rng, state.info["rng"]))
 
-    def _reset_some(self, state: State, done: jax.Array) -> State:
-        idx = jnp.nonzero(done, size=self.reset_slots, fill_value=self.num_envs)[0]
+    def _reset_some(self, state: State, idx: jax.Array) -> State:
         fresh, rng = self._fresh(state, jnp.minimum(idx, self.num_envs - 1))
         parts = _put_rows(self._parts(state), fresh, idx)
         # Padding indices (num_envs) fall outside the batch and are dropped by the scatter.

@@ -229,7 +229,8 @@ def test_config_errors_name_the_field():
 @pytest.mark.slow  # about 65-90 s of CPU compile; every training test runs the compact reset too
 @pytest.mark.parametrize("slots", [1, 2])
 def test_compact_reset_equals_full_reset(slots):
-    """Resetting only the finished envs (up to `slots`, else all) gives the same states."""
+    """Resetting only the finished envs (`slots` a pass, more passes when more finished) gives
+    the same states as resetting the whole batch."""
     base = NavEnv(EnvConfig(num_obstacles=20, max_obstacles=32, max_episode_seconds=0.2))
     full, some = VecNavEnv(base, 4, reset_slots=4), VecNavEnv(base, 4, reset_slots=slots)
     assert some.reset_slots == slots
@@ -241,17 +242,17 @@ def test_compact_reset_equals_full_reset(slots):
     for _ in range(25):
         s_full, s_some = step_full(s_full, actions), step_some(s_some, actions)
         dones += float(s_full.done.sum())
-        # The flag of the whole-batch path: always for `full`, past `slots` finished for `some`.
+        # The overflow flag: more finished than one pass of `slots` resets (never for `full`).
         overflow = float(s_some.done.sum()) > slots
         overflows += overflow
-        np.testing.assert_array_equal(np.asarray(s_some.info.pop("reset_all")), float(overflow))
-        np.testing.assert_array_equal(np.asarray(s_full.info.pop("reset_all")), 1.0)
-        s_full.info["reset_all"] = s_some.info["reset_all"] = jnp.zeros(4)
+        np.testing.assert_array_equal(np.asarray(s_some.info.pop("reset_overflow")), float(overflow))
+        np.testing.assert_array_equal(np.asarray(s_full.info.pop("reset_overflow")), 0.0)
+        s_full.info["reset_overflow"] = s_some.info["reset_overflow"] = jnp.zeros(4)
         for a, b in zip(jax.tree.leaves(s_full), jax.tree.leaves(s_some), strict=True):
             a = jax.random.key_data(a) if jax.dtypes.issubdtype(a.dtype, jax.dtypes.prng_key) else a
             b = jax.random.key_data(b) if jax.dtypes.issubdtype(b.dtype, jax.dtypes.prng_key) else b
             np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
-    assert dones >= 8 and overflows >= 1  # both the compact and the overflow path ran
+    assert dones >= 8 and overflows >= 1  # one pass and several passes both ran
 
 
 def test_replacing_counts_refills_the_forest_config():

@@ -391,10 +391,10 @@ def test_rollout_next_values_are_values_of_the_true_next_states():
     step = jax.jit(env.step)
     value = jax.jit(lambda o: prog.policy(state.params, o)[1])
     s = state.env_state
-    truncations, resets_all, remakes = [], 0, 0
+    truncations, overflows, remakes = [], 0, 0
     for t in range(cfg.ppo.unroll_length):
         s = step(s, to_action(traj.u[t]))
-        resets_all += int(np.sum(np.asarray(traj.done[t])) > env.reset_slots)
+        overflows += int(np.sum(np.asarray(traj.done[t])) > env.reset_slots)
         remakes += int(np.asarray(s.info["lists_remade"])[0])
         ref = np.asarray(value(s.info["final_obs"]))
         boot = np.asarray(traj.terminated[t]) == 0  # where the next value enters the TD target
@@ -404,9 +404,9 @@ def test_rollout_next_values_are_values_of_the_true_next_states():
     # and steps with a few.
     assert max(truncations) > 8 and any(0 < n <= 8 for n in truncations), truncations
     # The rollout counts the steps that took each batch-wide branch (logged as `*_frac`).
-    assert env.reset_slots == 8 and resets_all >= 1
+    assert env.reset_slots == 8 and overflows >= 1
     assert float(sums["full_bootstrap"]) == sum(n > 8 for n in truncations)
-    assert float(sums["reset_all"]) == resets_all and float(sums["lists_remade"]) == remakes
+    assert float(sums["reset_overflow"]) == overflows and float(sums["lists_remade"]) == remakes
 
 
 def test_flat_optimizer_takes_the_same_steps_as_the_per_leaf_one():

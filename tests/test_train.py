@@ -164,7 +164,7 @@ def test_checkpoint_every_skips_saves_but_never_the_last_chunk_of_a_call(tmp_pat
     assert sorted(open_manager(run).all_steps()) == [2, 6]
     assert [r["iteration"] for r in read_metrics(run)] == [1, 2, 3, 4, 5, 6]
     # Each row logs the fractions of rollout steps that took the env's batch-wide branches.
-    fracs = [r[f"{k}_frac"] for r in read_metrics(run) for k in ("lists_remade", "reset_all", "full_bootstrap")]
+    fracs = [r[f"{k}_frac"] for r in read_metrics(run) for k in ("lists_remade", "reset_overflow", "full_bootstrap")]
     assert all(0.0 <= f <= 1.0 for f in fracs), fracs
 
 

@@ -217,7 +217,7 @@ def make_optimizer(cfg: PPOConfig, total_updates: int) -> optax.GradientTransfor
 
 EPISODE_METRICS = ("success", "collision", "abnormal", "timeout")
 # `VecNavEnv`'s flags of its batch-wide branches (vec_env.py), logged as fractions of steps.
-BRANCH_FLAGS = ("lists_remade", "reset_all")
+BRANCH_FLAGS = ("lists_remade", "reset_overflow")
 
 
 class Program(NamedTuple):

@@ -64,6 +64,8 @@ def print_table(rows: list[dict[str, Any]], columns: list[str]) -> None:
 
 
 def _fmt(v: Any) -> str:
+    if v is None:  # a column this row does not have
+        return "-"
     if isinstance(v, float):
         return f"{v:,.3g}" if abs(v) < 1000 else f"{v:,.0f}"
     return str(v)

@@ -17,6 +17,13 @@ LDL code (`mjx.step` follows the model's `opt.jacobian`; same trajectories up to
 64 by default); `env-all-slots` ranks every slot each step instead (`lidar.candidates=0`).
 `lidar` times the scans alone (cull + cast + ground, at positions jittered around the drones),
 so that "steps/s" there are scans of every drone per second.
+
+Every env's episode clock starts at a random step of its episode (`--fresh-episodes` starts them
+all at 0, as before session 75), so that timeouts end episodes at a steady rate and most steps
+reset some envs, as in training (about 22 of 8,192 envs a step). From fresh episodes few envs
+finish within `--steps` (86 of 100 steps had none at 1,024 envs on a CPU), and since session 75
+a step where none finished skips the reset, which would make the env look faster than it trains.
+`finished_per_step` in the table is the mean number of envs that finished a step.
 """
 
 from __future__ import annotations
@@ -41,10 +48,11 @@ def rollout_fn(step, steps: int):
             s, acc = carry
             a = jax.random.uniform(k, (s.obs.shape[0], 3), minval=-1.0, maxval=1.0)
             s = step(s, a)
-            return (s, acc + jnp.sum(s.reward) + jnp.sum(s.done)), None
+            return (s, (acc[0] + jnp.sum(s.reward), acc[1] + jnp.sum(s.done))), None
 
-        (state, acc), _ = jax.lax.scan(body, (state, jnp.zeros(())), jax.random.split(key, steps))
-        return acc
+        zero = jnp.zeros(())
+        (state, acc), _ = jax.lax.scan(body, (state, (zero, zero)), jax.random.split(key, steps))
+        return acc  # (summed reward, envs finished)
 
     return run
 
@@ -80,6 +88,16 @@ def lidar_fn(env: NavEnv, steps: int):
     return run
 
 
+COLUMNS = ["variant", "slots", "num_envs", "substeps", "compile_s", "steps_per_s", "finished_per_step"]
+
+
+def stagger_clocks(state, max_steps: int, key: jax.Array):
+    """`state` with every env's episode clock at a uniform random step of its episode."""
+    steps = state.info["steps"]
+    start = jax.random.randint(key, steps.shape, 0, max_steps, steps.dtype)
+    return state.replace(info={**state.info, "steps": start})
+
+
 def make_env(variant: str, base: EnvConfig) -> tuple[NavEnv, str]:
     """(env, program) for a variant: `env`, `env-all-slots`, `env-no-reset`, `brute-lidar`,
     `physics` or `lidar`, each optionally with the suffix `-eulerdamp`, then `-dense` or `-sparse`."""
@@ -112,6 +130,7 @@ def main() -> None:
     p.add_argument("--steps", type=int, default=100, help="env steps per timed call")
     p.add_argument("--reps", type=int, default=3)
     p.add_argument("--variants", nargs="+", default=["env", "env-no-reset", "brute-lidar", "physics"])
+    p.add_argument("--fresh-episodes", action="store_true", help="start every episode clock at 0")
     p.add_argument("--json", default=None)
     args = p.parse_args()
 
@@ -124,6 +143,8 @@ def main() -> None:
                 env, kind = make_env(variant, base)
                 vec = VecNavEnv(env, n)
                 state = jax.jit(vec.reset)(jax.random.key(0))
+                if not args.fresh_episodes:
+                    state = stagger_clocks(state, env.config.max_episode_steps, jax.random.key(2))
                 if kind == "physics":
                     fn = physics_fn(env, args.steps)
                 elif kind == "lidar":
@@ -143,10 +164,12 @@ def main() -> None:
                     steps_per_s=sps,
                     times_s=times,
                 )
+                if kind in ("env", "env-no-reset"):  # the same call again (cached): what it did
+                    row["finished_per_step"] = float(jax.jit(fn)(state, jax.random.key(1))[1]) / args.steps
                 rows.append(row)
-                print_table([row], ["variant", "slots", "num_envs", "substeps", "compile_s", "steps_per_s"])
+                print_table([row], COLUMNS)
     print()
-    print_table(rows, ["variant", "slots", "num_envs", "substeps", "compile_s", "steps_per_s"])
+    print_table(rows, COLUMNS)
     write_json(
         args.json,
         args=vars(args),

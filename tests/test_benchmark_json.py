@@ -9,6 +9,7 @@ import subprocess
 import sys
 
 import mujoco
+import numpy as np
 import pytest
 
 from benchmarks.common import bytes_accessed, write_json
@@ -81,6 +82,26 @@ def test_env_throughput_variants_set_the_mass_matrix_factor():
         assert env._mj_model.opt.jacobian == jac
         assert not env._mj_model.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_EULERDAMP
         assert env._data0._impl.M.shape == shape
+
+
+def test_env_throughput_staggers_episode_clocks_so_that_steps_reset_envs():
+    """From fresh episodes no env finishes in a short timed call (so the reset loop would skip
+    every step); with staggered clocks timeouts end episodes at a steady rate, as in training."""
+    import jax
+
+    from benchmarks.env_throughput import rollout_fn, stagger_clocks
+    from jaxnav.env import EnvConfig, NavEnv
+    from jaxnav.vec_env import VecNavEnv
+
+    env = NavEnv(EnvConfig(num_obstacles=4, max_obstacles=4, max_episode_seconds=0.4))  # 20 steps
+    vec = VecNavEnv(env, 16)
+    fresh = jax.jit(vec.reset)(jax.random.key(0))
+    staggered = stagger_clocks(fresh, env.config.max_episode_steps, jax.random.key(1))
+    clocks = np.asarray(staggered.info["steps"])
+    assert clocks.min() >= 0 and clocks.max() < env.config.max_episode_steps and len(set(clocks)) > 4
+    run = jax.jit(rollout_fn(vec.step, 5))
+    assert float(run(fresh, jax.random.key(2))[1]) == 0.0
+    assert float(run(staggered, jax.random.key(2))[1]) >= 1.0  # 16 envs x 5 of 20 steps: about 4
 
 
 def test_bytes_floor_counts_each_tensor_once_per_pass():

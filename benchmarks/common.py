@@ -27,11 +27,17 @@ def versions() -> dict[str, str]:
 
 def compile_and_time(fn: Callable, args: tuple, reps: int = 3) -> tuple[float, list[float]]:
     """(compile seconds, per-repetition wall seconds) of jitted `fn(*args)` after one warm-up."""
+    compile_s, times, _ = compile_time_and_output(fn, args, reps)
+    return compile_s, times
+
+
+def compile_time_and_output(fn: Callable, args: tuple, reps: int = 3) -> tuple[float, list[float], Any]:
+    """`compile_and_time`, and the warm-up call's output (what each timed call computes)."""
     t0 = time.perf_counter()
     compiled = jax.jit(fn).lower(*args).compile()
     compile_s = time.perf_counter() - t0
-    jax.block_until_ready(compiled(*args))  # warm-up
-    return compile_s, time_calls(compiled, args, reps)
+    out = jax.block_until_ready(compiled(*args))  # warm-up
+    return compile_s, time_calls(compiled, args, reps), out
 
 
 def bytes_accessed(fn: Callable, args: tuple) -> float | None:

@@ -37,7 +37,7 @@ import jax.numpy as jnp
 import mujoco
 from mujoco import mjx
 
-from benchmarks.common import compile_and_time, device_name, median, print_table, versions, write_json
+from benchmarks.common import compile_time_and_output, device_name, median, print_table, versions, write_json
 from jaxnav.env import EnvConfig, NavEnv
 from jaxnav.vec_env import VecNavEnv, batch_step
 
@@ -153,7 +153,7 @@ def main() -> None:
                     fn = rollout_fn(functools.partial(batch_step, env), args.steps)
                 else:
                     fn = rollout_fn(vec.step, args.steps)
-                compile_s, times = compile_and_time(fn, (state, jax.random.key(1)), args.reps)
+                compile_s, times, out = compile_time_and_output(fn, (state, jax.random.key(1)), args.reps)
                 sps = n * args.steps / median(times)
                 row = dict(
                     variant=variant,
@@ -164,8 +164,8 @@ def main() -> None:
                     steps_per_s=sps,
                     times_s=times,
                 )
-                if kind in ("env", "env-no-reset"):  # the same call again (cached): what it did
-                    row["finished_per_step"] = float(jax.jit(fn)(state, jax.random.key(1))[1]) / args.steps
+                if kind in ("env", "env-no-reset"):  # rollout_fn's (summed reward, envs finished)
+                    row["finished_per_step"] = float(out[1]) / args.steps
                 rows.append(row)
                 print_table([row], COLUMNS)
     print()

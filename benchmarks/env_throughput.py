@@ -164,7 +164,9 @@ def main() -> None:
                     steps_per_s=sps,
                     times_s=times,
                 )
-                if kind in ("env", "env-no-reset"):  # rollout_fn's (summed reward, envs finished)
+                # rollout_fn's (summed reward, envs done). Only where finished envs reset: without
+                # a reset (`env-no-reset`) an ended episode stays done, and would count every step.
+                if kind == "env":
                     row["finished_per_step"] = float(out[1]) / args.steps
                 rows.append(row)
                 print_table([row], COLUMNS)

@@ -14,6 +14,24 @@ from typing import Any
 import jax
 
 
+def stagger_clocks(state, max_steps: int, key: jax.Array):
+    """An env `state` with every env's episode clock at a uniform random step of its episode
+    (sharded as before). From fresh episodes almost no env finishes in a benchmark's few hundred
+    steps, and a step where none finished skips the auto-reset (session 75's loop), so a timed
+    call would look faster than training, where about 20 of 8,192 envs finish every step. With
+    staggered clocks, timeouts end about num_envs / max_steps episodes a step (5.5 at 8,192
+    envs), and one reset pass of `reset_slots` costs the same for 1 env as for 512."""
+    steps = state.info["steps"]
+    start = jax.random.randint(key, steps.shape, 0, max_steps, steps.dtype)
+    start = jax.device_put(start, steps.sharding)
+    return state.replace(info={**state.info, "steps": start})
+
+
+def stagger_train_clocks(state, cfg):
+    """A `TrainState` of run config `cfg` with its envs' clocks staggered (`stagger_clocks`)."""
+    return state.replace(env_state=stagger_clocks(state.env_state, cfg.env.max_episode_steps, jax.random.key(2)))
+
+
 def device_name() -> str:
     d = jax.devices()[0]
     return f"{d.platform}:{getattr(d, 'device_kind', '?')} x{jax.device_count()}"

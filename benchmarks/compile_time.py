@@ -21,7 +21,7 @@ from concurrent.futures import ThreadPoolExecutor
 
 import jax
 
-from benchmarks.common import device_name, median, print_table, versions, write_json
+from benchmarks.common import device_name, median, print_table, stagger_train_clocks, versions, write_json
 from jaxnav import config as config_lib
 from jaxnav.train import build_program, compile_chunk, compile_init, state_like
 
@@ -49,7 +49,8 @@ def measure(cfg: config_lib.TrainConfig, iterations: int, reps: int, startup: st
         init, init_compile_s = _timed(compile_init, prog, key, like)
         chunk, chunk_compile_s = _timed(compile_chunk, prog, like, iterations)
     ready_s = time.perf_counter() - t0
-    state, _ = jax.block_until_ready(chunk(init(key)))  # warm-up (the chunk donates its state)
+    # Warm-up (the chunk donates its state), from staggered clocks: resets as in training.
+    state, _ = jax.block_until_ready(chunk(stagger_train_clocks(init(key), cfg)))
     times = []
     for _ in range(reps):
         t0 = time.perf_counter()

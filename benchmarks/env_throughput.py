@@ -37,7 +37,15 @@ import jax.numpy as jnp
 import mujoco
 from mujoco import mjx
 
-from benchmarks.common import compile_time_and_output, device_name, median, print_table, versions, write_json
+from benchmarks.common import (
+    compile_time_and_output,
+    device_name,
+    median,
+    print_table,
+    stagger_clocks,
+    versions,
+    write_json,
+)
 from jaxnav.env import EnvConfig, NavEnv
 from jaxnav.vec_env import VecNavEnv, batch_step
 
@@ -89,13 +97,6 @@ def lidar_fn(env: NavEnv, steps: int):
 
 
 COLUMNS = ["variant", "slots", "num_envs", "substeps", "compile_s", "steps_per_s", "finished_per_step"]
-
-
-def stagger_clocks(state, max_steps: int, key: jax.Array):
-    """`state` with every env's episode clock at a uniform random step of its episode."""
-    steps = state.info["steps"]
-    start = jax.random.randint(key, steps.shape, 0, max_steps, steps.dtype)
-    return state.replace(info={**state.info, "steps": start})
 
 
 def make_env(variant: str, base: EnvConfig) -> tuple[NavEnv, str]:

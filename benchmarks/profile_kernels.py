@@ -37,7 +37,15 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from benchmarks.common import compile_and_time, device_name, median, print_table, versions, write_json
+from benchmarks.common import (
+    compile_and_time,
+    device_name,
+    median,
+    print_table,
+    stagger_train_clocks,
+    versions,
+    write_json,
+)
 from jaxnav import config as config_lib
 from jaxnav.train import build_program
 
@@ -245,7 +253,7 @@ def main() -> None:
     print(f"device {device_name()}  versions {versions()}")
     cfg = config_lib.load(args.config, args.overrides)
     prog = build_program(cfg)
-    state = jax.jit(prog.init)(jax.random.key(0))
+    state = stagger_train_clocks(jax.jit(prog.init)(jax.random.key(0)), cfg)  # resets as in training
     t0 = time.perf_counter()
     compiled = jax.jit(lambda s: prog.run(s, args.iterations)).lower(state).compile()
     print(f"compile {time.perf_counter() - t0:.1f} s")

@@ -25,7 +25,15 @@ import argparse
 import jax
 import jax.numpy as jnp
 
-from benchmarks.common import compile_and_time, device_name, median, print_table, versions, write_json
+from benchmarks.common import (
+    compile_and_time,
+    device_name,
+    median,
+    print_table,
+    stagger_train_clocks,
+    versions,
+    write_json,
+)
 from benchmarks.env_throughput import physics_fn, rollout_fn
 from jaxnav import config as config_lib
 from jaxnav.agents.networks import make_network
@@ -58,7 +66,7 @@ def main() -> None:
     env = VecNavEnv(NavEnv(cfg.env), cfg.ppo.num_envs)
     net, init = make_network(cfg.network, cfg.env.observation_size)
     prog = make_program(cfg.ppo, env, net, init, cfg.num_iterations)
-    state = jax.jit(prog.init)(jax.random.key(0))
+    state = stagger_train_clocks(jax.jit(prog.init)(jax.random.key(0)), cfg)  # resets as in training
     steps = cfg.ppo.unroll_length
     n_steps = cfg.ppo.batch_size
     key = jax.random.key(1)

@@ -7,6 +7,13 @@ Each timed call runs `--iterations` full iterations (rollout + GAE + update + du
 jitted scan; steps/s is the median over `--reps` calls after a warm-up. `--jax-elu` times the
 network with `jax.nn.elu`'s own autodiff instead of `networks.elu` (same gradients, more bytes
 kept for the backward): the A/B of RESULTS.md session 65.
+
+Every env's episode clock starts at a random step of its episode (`benchmarks.common.
+stagger_clocks`; `--fresh-episodes` starts them all at 0, as before session 77), so that every
+step resets some envs, as in training. From fresh episodes no env finished in the paper
+config's first two iterations, and a step where none finished skips the reset, which made
+this benchmark about 5% faster than training (RESULTS.md session 77). `finished_per_step` is
+the mean number of episodes that ended a step in the warm-up call.
 """
 
 from __future__ import annotations
@@ -16,18 +23,29 @@ import dataclasses
 
 import jax
 
-from benchmarks.common import compile_and_time, device_name, median, print_table, versions, write_json
+from benchmarks.common import (
+    compile_time_and_output,
+    device_name,
+    median,
+    print_table,
+    stagger_train_clocks,
+    versions,
+    write_json,
+)
 from jaxnav import config as config_lib
 from jaxnav.agents import networks
 from jaxnav.agents.networks import count_params
 from jaxnav.train import build_program
 
 
-def measure(cfg: config_lib.TrainConfig, iterations: int, reps: int) -> dict:
-    """Compile time, steps/s (median of `reps` calls of `iterations` iterations), peak memory."""
+def measure(cfg: config_lib.TrainConfig, iterations: int, reps: int, fresh_episodes: bool = False) -> dict:
+    """Compile time, steps/s (median of `reps` calls of `iterations` iterations), peak memory,
+    from a state whose episode clocks are staggered (module docstring) unless `fresh_episodes`."""
     prog = build_program(cfg)
     state = jax.jit(prog.init)(jax.random.key(0))
-    compile_s, times = compile_and_time(lambda s: prog.run(s, iterations), (state,), reps)
+    if not fresh_episodes:
+        state = stagger_train_clocks(state, cfg)
+    compile_s, times, (_, metrics) = compile_time_and_output(lambda s: prog.run(s, iterations), (state,), reps)
     mem = jax.devices()[0].memory_stats() or {}
     return dict(
         num_envs=cfg.ppo.num_envs,
@@ -36,8 +54,12 @@ def measure(cfg: config_lib.TrainConfig, iterations: int, reps: int) -> dict:
         compile_s=compile_s,
         steps_per_s=cfg.ppo.batch_size * iterations / median(times),
         peak_mem_gb=mem.get("peak_bytes_in_use", 0) / 2**30,
+        finished_per_step=float(metrics["episodes"].mean()) / cfg.ppo.unroll_length,
         times_s=times,
     )
+
+
+COLUMNS = ["num_envs", "unroll", "params", "compile_s", "steps_per_s", "peak_mem_gb", "finished_per_step"]
 
 
 def main() -> None:
@@ -48,6 +70,7 @@ def main() -> None:
     p.add_argument("--env-multipliers", type=int, nargs="+", default=[1])
     p.add_argument("--json", default=None)
     p.add_argument("--jax-elu", action="store_true", help="jax.nn.elu's autodiff backward (A/B baseline)")
+    p.add_argument("--fresh-episodes", action="store_true", help="start every episode clock at 0")
     p.add_argument("overrides", nargs="*")
     args = p.parse_args()
     if args.jax_elu:  # looked up when the network is traced
@@ -57,15 +80,16 @@ def main() -> None:
     rows = []
     for mult in args.env_multipliers:
         cfg = dataclasses.replace(base, ppo=dataclasses.replace(base.ppo, num_envs=base.ppo.num_envs * mult))
-        rows.append(measure(cfg, args.iterations, args.reps))
-        print_table([rows[-1]], ["num_envs", "unroll", "params", "compile_s", "steps_per_s", "peak_mem_gb"])
+        rows.append(measure(cfg, args.iterations, args.reps, args.fresh_episodes))
+        print_table([rows[-1]], COLUMNS)
     print()
-    print_table(rows, ["num_envs", "unroll", "params", "compile_s", "steps_per_s", "peak_mem_gb"])
+    print_table(rows, COLUMNS)
     write_json(
         args.json,
         config=args.config,
         overrides=args.overrides,
         jax_elu=args.jax_elu,
+        fresh_episodes=args.fresh_episodes,
         rows=rows,
     )
 

@@ -13,7 +13,9 @@ off) uses MLPs of about jaxnav's parameter count, or with `--brax-networks conv`
 encoder + trunk in each of its (separate) policy and value networks; its steps/s is the median of brax's own
 `training/sps` over the epochs after the first (the first includes compilation). jaxnav's is
 `benchmarks.train_throughput`'s measure: the median of `--reps` compiled calls of
-`--iterations` iterations after a warm-up. Reports both and the ratio jaxnav / brax.
+`--iterations` iterations after a warm-up, from staggered episode clocks so that the timed steps
+reset envs as training does (since session 77; before, jaxnav's side timed almost no resets).
+Reports both and the ratio jaxnav / brax.
 """
 
 from __future__ import annotations

@@ -89,7 +89,8 @@ def test_env_throughput_staggers_episode_clocks_so_that_steps_reset_envs():
     every step); with staggered clocks timeouts end episodes at a steady rate, as in training."""
     import jax
 
-    from benchmarks.env_throughput import rollout_fn, stagger_clocks
+    from benchmarks.common import stagger_clocks
+    from benchmarks.env_throughput import rollout_fn
     from jaxnav.env import EnvConfig, NavEnv
     from jaxnav.vec_env import VecNavEnv
 
@@ -102,6 +103,22 @@ def test_env_throughput_staggers_episode_clocks_so_that_steps_reset_envs():
     run = jax.jit(rollout_fn(vec.step, 5))
     assert float(run(fresh, jax.random.key(2))[1]) == 0.0
     assert float(run(staggered, jax.random.key(2))[1]) >= 1.0  # 16 envs x 5 of 20 steps: about 4
+
+
+@pytest.mark.slow  # about 2 min of CPU compile (two training programs)
+def test_train_throughput_times_steps_that_reset_envs():
+    """`train_throughput` times from staggered clocks, so episodes end in the timed steps as in
+    training's steady state; from fresh episodes none ends in 4 steps (session 77: the reset loop
+    then skipped almost every timed step, and the benchmark ran 5% faster than training)."""
+    from benchmarks.train_throughput import measure
+    from jaxnav import config as config_lib
+
+    over = ["ppo.num_envs=32", "ppo.unroll_length=4", "ppo.num_minibatches=1", "ppo.update_epochs=1"]
+    cfg = config_lib.load("configs/smoke.yaml", [*over, "env.max_episode_seconds=0.8"])  # 20 steps
+    row = measure(cfg, iterations=1, reps=1)
+    # 32 envs x 4 of 20 steps: about 6.4 episodes by timeout, 1.6 a step.
+    assert 0.5 <= row["finished_per_step"] <= 4.0 and row["steps_per_s"] > 0
+    assert measure(cfg, iterations=1, reps=1, fresh_episodes=True)["finished_per_step"] == 0.0
 
 
 def test_bytes_floor_counts_each_tensor_once_per_pass():

@@ -95,8 +95,8 @@ class VecNavEnv(Wrapper):
 
         # Up to `reset_slots` finished envs a pass, one pass unless more finished: the program
         # holds one copy of the reset, where a `cond` with a fallback to resetting the whole batch
-        # held two. Training ran 1.047x with it on one H100 (one pair of processes; RESULTS.md,
-        # session 75), and the CPU compile of the training program fell 12%.
+        # held two, and the CPU compile of the training program fell 12%. It is no faster in
+        # training (RESULTS.md, session 77: its 1.047x came from timing steps without resets).
         def reset_pass(carry: tuple[State, jax.Array]) -> tuple[State, jax.Array]:
             state, left = carry
             idx = jnp.nonzero(left, size=self.reset_slots, fill_value=self.num_envs)[0]

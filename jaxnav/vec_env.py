@@ -95,8 +95,9 @@ class VecNavEnv(Wrapper):
 
         # Up to `reset_slots` finished envs a pass, one pass unless more finished: the program
         # holds one copy of the reset, where a `cond` with a fallback to resetting the whole batch
-        # held two, and the CPU compile of the training program fell 12%. It is no faster in
-        # training (RESULTS.md, session 77: its 1.047x came from timing steps without resets).
+        # held two, and the CPU compile of the training program fell 12%. In training it ran no
+        # faster than the `cond` (RESULTS.md, session 77: its 1.047x was timed from fresh
+        # episodes, where no env finishes and the loop skips the reset).
         def reset_pass(carry: tuple[State, jax.Array]) -> tuple[State, jax.Array]:
             state, left = carry
             idx = jnp.nonzero(left, size=self.reset_slots, fill_value=self.num_envs)[0]

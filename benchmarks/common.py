@@ -14,7 +14,7 @@ from typing import Any
 import jax
 
 
-def stagger_clocks(state, max_steps: int, key: jax.Array):
+def stagger_clocks(state: Any, max_steps: int, key: jax.Array) -> Any:
     """An env `state` with every env's episode clock at a uniform random step of its episode
     (sharded as before). From fresh episodes almost no env finishes in a benchmark's few hundred
     steps, and a step where none finished skips the auto-reset (session 75's loop), so a timed
@@ -27,9 +27,16 @@ def stagger_clocks(state, max_steps: int, key: jax.Array):
     return state.replace(info={**state.info, "steps": start})
 
 
-def stagger_train_clocks(state, cfg):
+def stagger_train_clocks(state: Any, cfg: Any) -> Any:
     """A `TrainState` of run config `cfg` with its envs' clocks staggered (`stagger_clocks`)."""
     return state.replace(env_state=stagger_clocks(state.env_state, cfg.env.max_episode_steps, jax.random.key(2)))
+
+
+def start_state(prog: Any, cfg: Any, fresh_episodes: bool = False) -> Any:
+    """The training benchmarks' first state: `prog.init` of key 0, its episode clocks staggered
+    (resets as in training) unless `fresh_episodes`."""
+    state = jax.jit(prog.init)(jax.random.key(0))
+    return state if fresh_episodes else stagger_train_clocks(state, cfg)
 
 
 def device_name() -> str:

@@ -42,7 +42,7 @@ from benchmarks.common import (
     device_name,
     median,
     print_table,
-    stagger_train_clocks,
+    start_state,
     versions,
     write_json,
 )
@@ -253,7 +253,7 @@ def main() -> None:
     print(f"device {device_name()}  versions {versions()}")
     cfg = config_lib.load(args.config, args.overrides)
     prog = build_program(cfg)
-    state = stagger_train_clocks(jax.jit(prog.init)(jax.random.key(0)), cfg)  # resets as in training
+    state = start_state(prog, cfg)
     t0 = time.perf_counter()
     compiled = jax.jit(lambda s: prog.run(s, args.iterations)).lower(state).compile()
     print(f"compile {time.perf_counter() - t0:.1f} s")

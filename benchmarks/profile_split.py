@@ -30,7 +30,7 @@ from benchmarks.common import (
     device_name,
     median,
     print_table,
-    stagger_train_clocks,
+    start_state,
     versions,
     write_json,
 )
@@ -66,7 +66,7 @@ def main() -> None:
     env = VecNavEnv(NavEnv(cfg.env), cfg.ppo.num_envs)
     net, init = make_network(cfg.network, cfg.env.observation_size)
     prog = make_program(cfg.ppo, env, net, init, cfg.num_iterations)
-    state = stagger_train_clocks(jax.jit(prog.init)(jax.random.key(0)), cfg)  # resets as in training
+    state = start_state(prog, cfg)
     steps = cfg.ppo.unroll_length
     n_steps = cfg.ppo.batch_size
     key = jax.random.key(1)

@@ -28,7 +28,7 @@ from benchmarks.common import (
     device_name,
     median,
     print_table,
-    stagger_train_clocks,
+    start_state,
     versions,
     write_json,
 )
@@ -42,9 +42,7 @@ def measure(cfg: config_lib.TrainConfig, iterations: int, reps: int, fresh_episo
     """Compile time, steps/s (median of `reps` calls of `iterations` iterations), peak memory,
     from a state whose episode clocks are staggered (module docstring) unless `fresh_episodes`."""
     prog = build_program(cfg)
-    state = jax.jit(prog.init)(jax.random.key(0))
-    if not fresh_episodes:
-        state = stagger_train_clocks(state, cfg)
+    state = start_state(prog, cfg, fresh_episodes)
     compile_s, times, (_, metrics) = compile_time_and_output(lambda s: prog.run(s, iterations), (state,), reps)
     mem = jax.devices()[0].memory_stats() or {}
     return dict(

@@ -8,7 +8,8 @@ Drawing a world costs about as much as a step, and only a few envs finish per st
 are computed for `reset_slots` finished envs at a time (gathered, reset, scattered back, the
 state's narrow leaves packed into one scatter per dtype); a step where more finish takes more
 passes. Each env's fresh episode depends only on its own key, so the states are the same as
-resetting the whole batch.
+resetting the whole batch. Of mjx.Data a reset writes only MuJoCo's integration state
+(`_RESET_FIELDS`): the next step reads none of the rest.
 
 Two batch-wide branches make a step's cost depend on the data: the cull's candidate lists are
 remade for the whole batch when any drone nears its list's margin, and the reset takes more
@@ -31,6 +32,18 @@ from jaxnav.env import NavEnv
 # Keys of the fresh episode's info that replace the finished one's; the rest (truncation,
 # cost, final_obs and the branch flags) describe the step just taken.
 _STEP_KEYS = ("truncation", "cost", "final_obs", "lists_remade", "reset_overflow")
+
+# The mjx.Data fields a reset writes: MuJoCo's integration state (mjSTATE_INTEGRATION, the fields
+# MJX has), a superset of what mjx.step reads. The rest the step recomputes before reading, or
+# never touches (those stay make_data's zeros); tested. So a just-reset env keeps its last
+# episode's derived values (kinematics, inertia, forces) until its next step, as it kept
+# make_data's zeros before: neither matched the fresh qpos. Packing 8 non-empty leaves instead of
+# 51 cut the reset's scatter and the kernels that unpack it: training 1.025x, env 1.06-1.30x on
+# one H100 (RESULTS.md, session 78).
+_RESET_FIELDS = (
+    "time", "qpos", "qvel", "act", "history", "qacc_warmstart", "ctrl", "qfrc_applied", "xfrc_applied",
+    "eq_active", "mocap_pos", "mocap_quat", "userdata", "plugin_state",
+)  # fmt: skip
 
 
 def batch_step(env: NavEnv, state: State, action: jax.Array) -> State:
@@ -106,20 +119,15 @@ class VecNavEnv(Wrapper):
         return jax.lax.while_loop(lambda c: jnp.any(c[1]), reset_pass, (state, done))[0]
 
     def _fresh(self, state: State, idx: jax.Array) -> tuple[tuple, jax.Array]:
-        """Fresh episodes for envs `idx`: (pipeline_state, obs, info parts), next rng."""
+        """Fresh episodes for envs `idx`: their `_reset_parts`, next rng."""
         keys = jax.vmap(jax.random.split)(state.info["rng"][idx])  # [k, 2]
         fresh = jax.vmap(self.env.reset)(keys[:, 0], state.info["num_obstacles"][idx])
-        info = {k: v for k, v in fresh.info.items() if k not in _STEP_KEYS and k != "rng"}
-        return (fresh.pipeline_state, fresh.obs, info), keys[:, 1]
-
-    def _parts(self, state: State) -> tuple:
-        info = {k: v for k, v in state.info.items() if k not in _STEP_KEYS and k != "rng"}
-        return state.pipeline_state, state.obs, info
+        return _reset_parts(fresh), keys[:, 1]
 
     def _assemble(self, state: State, parts: tuple, rng: jax.Array) -> State:
-        pipeline_state, obs, info = parts
+        physics, obs, info = parts
         info = {**info, "rng": rng, **{k: state.info[k] for k in _STEP_KEYS}}
-        return state.replace(pipeline_state=pipeline_state, obs=obs, info=info)
+        return state.replace(pipeline_state=state.pipeline_state.replace(**physics), obs=obs, info=info)
 
     def _reset_all(self, state: State, done: jax.Array) -> State:
         fresh, rng = self._fresh(state, jnp.arange(self.num_envs))
@@ -127,23 +135,31 @@ class VecNavEnv(Wrapper):
         def pick(new, old):
             return jnp.where(done.reshape(done.shape + (1,) * (old.ndim - 1)), new, old)
 
-        parts = jax.tree.map(pick, fresh, self._parts(state))
+        parts = jax.tree.map(pick, fresh, _reset_parts(state))
         return self._assemble(state, parts, pick(rng, state.info["rng"]))
 
     def _reset_some(self, state: State, idx: jax.Array) -> State:
         fresh, rng = self._fresh(state, jnp.minimum(idx, self.num_envs - 1))
-        parts = _put_rows(self._parts(state), fresh, idx)
+        parts = _put_rows(_reset_parts(state), fresh, idx)
         # Padding indices (num_envs) fall outside the batch and are dropped by the scatter.
         return self._assemble(state, parts, state.info["rng"].at[idx].set(rng, mode="drop"))
+
+
+def _reset_parts(state: State) -> tuple:
+    """The parts of a state that a reset replaces: (integration state, obs, episode info)."""
+    physics = {k: getattr(state.pipeline_state, k) for k in _RESET_FIELDS}
+    info = {k: v for k, v in state.info.items() if k not in _STEP_KEYS and k != "rng"}
+    return physics, state.obs, info
 
 
 def _put_rows(old: Any, new: Any, idx: jax.Array, pack_below: int = 64) -> Any:
     """`old.at[idx].set(new, mode="drop")` on every leaf of a pytree of [num_envs, ...] arrays.
 
-    A scatter is a kernel, and most of mjx.Data's 50 leaves hold a few floats per env: those
+    A scatter is a kernel, and most of a reset's leaves hold a few floats per env: those
     narrower than `pack_below` values are packed side by side per dtype and scattered once, so a
     step's resets launch a few kernels instead of one per leaf (with the sparse mass matrix and
-    unrolled substeps, 1.32x the env's steps/s on one H200; RESULTS.md, session 73). Wider
+    unrolled substeps, 1.32x the env's steps/s on one H200, when a reset wrote all of mjx.Data;
+    RESULTS.md, session 73). Wider
     leaves (the forest) are scattered in place, where packing would copy them."""
     old_leaves, treedef = jax.tree.flatten(old)
     new_leaves = treedef.flatten_up_to(new)

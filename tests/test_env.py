@@ -387,3 +387,44 @@ def test_put_rows_equals_a_scatter_per_leaf():
         assert got[key].dtype == old[key].dtype and got[key].shape == old[key].shape, key
         np.testing.assert_array_equal(np.asarray(got[key]), np.asarray(want[key]), err_msg=key)
     assert not np.array_equal(np.asarray(got["b"]), np.asarray(old["b"]))  # rows really changed
+
+
+def test_a_step_reads_only_the_integration_state_a_reset_writes():
+    """VecNavEnv's reset writes only MuJoCo's integration state (`_RESET_FIELDS`) and leaves the
+    rest of mjx.Data from the finished episode: a step must read none of those fields. With all
+    of them NaN, a fresh state steps exactly as it does with make_data's zeros, but for the
+    fields the step never writes, which pass through (in real states make_data's zeros)."""
+    from jaxnav.vec_env import _RESET_FIELDS
+
+    env = NavEnv(EnvConfig(num_obstacles=20, max_obstacles=32))
+    step = jax.jit(env.step)
+    fresh = env.reset(jax.random.key(0))
+    nan = jax.tree.map(
+        lambda x: jnp.full_like(x, jnp.nan) if jnp.issubdtype(x.dtype, jnp.floating) else x, fresh.pipeline_state
+    )
+
+    def stale(keep: tuple[str, ...]):
+        return fresh.replace(pipeline_state=nan.replace(**{k: getattr(fresh.pipeline_state, k) for k in keep}))
+
+    action = jnp.array([0.3, -0.2, 0.1])
+    want, got = step(fresh, action), step(stale(_RESET_FIELDS), action)
+    for part in ("obs", "reward", "done", "metrics", "info"):
+        for a, b in zip(jax.tree.leaves(getattr(want, part)), jax.tree.leaves(getattr(got, part)), strict=True):
+            a = jax.random.key_data(a) if jax.dtypes.issubdtype(a.dtype, jax.dtypes.prng_key) else a
+            b = jax.random.key_data(b) if jax.dtypes.issubdtype(b.dtype, jax.dtypes.prng_key) else b
+            np.testing.assert_array_equal(np.asarray(a), np.asarray(b), err_msg=part)
+    passed_through = []
+    for (p, a), b in zip(
+        jax.tree_util.tree_flatten_with_path(want.pipeline_state)[0], jax.tree.leaves(got.pipeline_state), strict=True
+    ):
+        a, b, name = np.asarray(a), np.asarray(b), jax.tree_util.keystr(p)
+        if a.size and np.all(np.isnan(b)) and not np.any(a):
+            passed_through.append(name)  # never written by the step: NaN in, NaN out
+        else:
+            np.testing.assert_array_equal(a, b, err_msg=name)
+    assert not {".xpos", ".cvel", ".qacc", "._impl.M"} & set(passed_through), passed_through  # recomputed
+    assert len(passed_through) <= 12, passed_through
+    # A field the step reads, left out, changes the step: the comparison can fail.
+    for field in ("qvel", "act", "qfrc_applied"):
+        left_out = stale(tuple(k for k in _RESET_FIELDS if k != field))
+        assert not np.array_equal(np.asarray(step(left_out, action).obs), np.asarray(want.obs)), field

@@ -159,8 +159,8 @@ def _put_rows(old: Any, new: Any, idx: jax.Array, pack_below: int = 64) -> Any:
     narrower than `pack_below` values are packed side by side per dtype and scattered once, so a
     step's resets launch a few kernels instead of one per leaf (with the sparse mass matrix and
     unrolled substeps, 1.32x the env's steps/s on one H200, when a reset wrote all of mjx.Data;
-    RESULTS.md, session 73). Wider
-    leaves (the forest) are scattered in place, where packing would copy them."""
+    RESULTS.md, session 73). Wider leaves (the forest) are scattered in place, where packing would
+    copy them."""
     old_leaves, treedef = jax.tree.flatten(old)
     new_leaves = treedef.flatten_up_to(new)
     width = [math.prod(x.shape[1:]) for x in old_leaves]  # values per env

@@ -226,6 +226,13 @@ def test_config_errors_name_the_field():
     assert cfg.max_speed == 6.0 and isinstance(cfg.max_speed, float) and cfg.lidar.range == 5.0
 
 
+def assert_same_leaves(want, got, err_msg: str = "") -> None:
+    """Every leaf of two pytrees equal, bit for bit (PRNG keys compared by their data)."""
+    unkey = lambda x: jax.random.key_data(x) if jax.dtypes.issubdtype(x.dtype, jax.dtypes.prng_key) else x  # noqa: E731
+    for a, b in zip(jax.tree.leaves(want), jax.tree.leaves(got), strict=True):
+        np.testing.assert_array_equal(np.asarray(unkey(a)), np.asarray(unkey(b)), err_msg=err_msg)
+
+
 @pytest.mark.slow  # about 65-90 s of CPU compile; every training test runs the compact reset too
 @pytest.mark.parametrize("slots", [1, 2])
 def test_compact_reset_equals_full_reset(slots):
@@ -248,10 +255,7 @@ def test_compact_reset_equals_full_reset(slots):
         np.testing.assert_array_equal(np.asarray(s_some.info.pop("reset_overflow")), float(overflow))
         np.testing.assert_array_equal(np.asarray(s_full.info.pop("reset_overflow")), 0.0)
         s_full.info["reset_overflow"] = s_some.info["reset_overflow"] = jnp.zeros(4)
-        for a, b in zip(jax.tree.leaves(s_full), jax.tree.leaves(s_some), strict=True):
-            a = jax.random.key_data(a) if jax.dtypes.issubdtype(a.dtype, jax.dtypes.prng_key) else a
-            b = jax.random.key_data(b) if jax.dtypes.issubdtype(b.dtype, jax.dtypes.prng_key) else b
-            np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+        assert_same_leaves(s_full, s_some)
     assert dones >= 8 and overflows >= 1  # one pass and several passes both ran
 
 
@@ -409,10 +413,7 @@ def test_a_step_reads_only_the_integration_state_a_reset_writes():
     action = jnp.array([0.3, -0.2, 0.1])
     want, got = step(fresh, action), step(stale(_RESET_FIELDS), action)
     for part in ("obs", "reward", "done", "metrics", "info"):
-        for a, b in zip(jax.tree.leaves(getattr(want, part)), jax.tree.leaves(getattr(got, part)), strict=True):
-            a = jax.random.key_data(a) if jax.dtypes.issubdtype(a.dtype, jax.dtypes.prng_key) else a
-            b = jax.random.key_data(b) if jax.dtypes.issubdtype(b.dtype, jax.dtypes.prng_key) else b
-            np.testing.assert_array_equal(np.asarray(a), np.asarray(b), err_msg=part)
+        assert_same_leaves(getattr(want, part), getattr(got, part), err_msg=part)
     passed_through = []
     for (p, a), b in zip(
         jax.tree_util.tree_flatten_with_path(want.pipeline_state)[0], jax.tree.leaves(got.pipeline_state), strict=True

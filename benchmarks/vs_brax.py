@@ -11,7 +11,10 @@ iteration, `num_minibatches` minibatches and `update_epochs` epochs, from the sa
 brax (`brax.training.agents.ppo.train`, its own vmap/auto-reset/episode wrappers, evals
 off) uses MLPs of about jaxnav's parameter count, or with `--brax-networks conv` jaxnav's own
 encoder + trunk in each of its (separate) policy and value networks; its steps/s is the median of brax's own
-`training/sps` over the epochs after the first (the first includes compilation). jaxnav's is
+`training/sps` over `--reps` epochs after two warm-up epochs: brax compiles its training epoch on the
+first call and again on the second, which ran 5-23x slower than the epochs after it on H100s
+(87x on a 2-core CPU). Until session 79 that second epoch was among the timed ones: a median of
+four then averaged the two slower steady epochs, which put brax's figure 0.02-0.8% low. jaxnav's is
 `benchmarks.train_throughput`'s measure: the median of `--reps` compiled calls of
 `--iterations` iterations after a warm-up, from staggered episode clocks so that the timed steps
 reset envs as training does (since session 77; before, jaxnav's side timed almost no resets).
@@ -30,6 +33,10 @@ from benchmarks.train_throughput import measure
 from jaxnav import config as config_lib
 from jaxnav.agents.networks import NetworkConfig, shared_torso
 from jaxnav.env import NavEnv
+
+# brax compiles its training epoch on the first call and again on the second, so neither is timed
+# (the second ran at 161-323k env steps/s against 3.7-3.8M after it on H100s, sessions 78-79).
+BRAX_WARMUP_EPOCHS = 2
 
 
 def _shim_device_put_replicated() -> None:
@@ -95,11 +102,12 @@ def conv_ppo_networks(
 
 
 def brax_sps(
-    cfg: config_lib.TrainConfig, iterations: int, epochs: int, hidden: tuple[int, ...], network: str = "mlp"
+    cfg: config_lib.TrainConfig, iterations: int, reps: int, hidden: tuple[int, ...], network: str = "mlp"
 ) -> dict:
-    """brax's PPO steps/s; `network`: "mlp" (brax's MLPs of sizes `hidden`), "conv" (jaxnav's
-    encoder + trunk in both policy and value network) or "conv-policy" (that policy, a brax MLP
-    value network of sizes `hidden`)."""
+    """brax's PPO steps/s over `reps` epochs of `iterations` iterations, after `BRAX_WARMUP_EPOCHS`;
+    `network`: "mlp" (brax's MLPs of sizes `hidden`), "conv" (jaxnav's encoder + trunk in both
+    policy and value network) or "conv-policy" (that policy, a brax MLP value network of sizes
+    `hidden`)."""
     from brax.training.agents.ppo import networks as ppo_networks
     from brax.training.agents.ppo import train as ppo
 
@@ -120,11 +128,12 @@ def brax_sps(
         )
     else:
         factory = functools.partial(conv_ppo_networks, cfg.network, hidden if network == "conv-policy" else None)
+    epochs = BRAX_WARMUP_EPOCHS + reps
     t0 = time.perf_counter()
     _, params, _ = ppo.train(
         environment=env,
-        num_timesteps=(epochs + 1) * iterations * steps_per_iteration,
-        num_evals=epochs + 2,  # an initial call + one per epoch; evals themselves are off
+        num_timesteps=epochs * iterations * steps_per_iteration,
+        num_evals=epochs + 1,  # brax trains num_evals - 1 epochs (the initial eval is off)
         run_evals=False,
         episode_length=cfg.env.max_episode_steps,
         num_envs=p.num_envs,
@@ -146,12 +155,15 @@ def brax_sps(
     import jax
 
     n_params = sum(x.size for x in jax.tree.leaves((params[1], params[2])))
-    timed = sps[1:]  # the first epoch pays compilation
+    if len(sps) != epochs:
+        raise RuntimeError(f"brax ran {len(sps)} epochs, asked for {epochs}")
+    timed = sps[BRAX_WARMUP_EPOCHS:]
     return dict(
         trainer="brax ppo",
         network=network,
         params=int(n_params),
         first_epoch_incl_compile_s=t_first[0] - t0 if t_first else float("nan"),
+        warmup_s=t_first[BRAX_WARMUP_EPOCHS - 1] - t0,  # both compiling epochs
         steps_per_s=median(timed),
         sps_epochs=sps,
     )
@@ -161,7 +173,7 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--config", default="configs/paper.yaml")
     p.add_argument("--iterations", type=int, default=5, help="iterations per timed call / brax epoch")
-    p.add_argument("--reps", type=int, default=3, help="timed repetitions (brax: epochs after the first)")
+    p.add_argument("--reps", type=int, default=3, help="timed repetitions (brax: epochs after its two warm-up epochs)")
     p.add_argument("--brax-hidden", type=int, nargs="+", default=[256, 128, 64])
     p.add_argument(
         "--brax-networks",
@@ -185,7 +197,7 @@ def main() -> None:
     ours["network"] = cfg.network.encoder
     rows = [ours]
     for network in args.brax_networks:
-        theirs = brax_sps(cfg, args.iterations, args.reps + 1, tuple(args.brax_hidden), network)
+        theirs = brax_sps(cfg, args.iterations, args.reps, tuple(args.brax_hidden), network)
         theirs["ratio"] = ours["steps_per_s"] / theirs["steps_per_s"]
         print_table([theirs], ["trainer", "network", "params", "first_epoch_incl_compile_s", "steps_per_s"])
         rows.append(theirs)

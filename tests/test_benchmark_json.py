@@ -146,3 +146,22 @@ def test_bytes_floor_counts_each_tensor_once_per_pass():
     assert floor_bytes(NetworkConfig())[0]["fwd_bytes"] == 4 * (144 + 1152)  # float32: 4 bytes
     standard = {r["layer"] for r in layers(NetworkConfig(dsc=False))}
     assert standard == {"conv1", "conv2", "conv3", "conv4", "embed"}
+
+
+@pytest.mark.slow  # about 1 min of CPU compile (brax compiles its epoch twice)
+def test_vs_brax_times_brax_epochs_after_both_compiling_ones():
+    """brax's PPO compiles its training epoch on the first call and again on the second: both are
+    warm-up, and only the `reps` epochs after them are timed (until session 79 the second one was
+    timed too). Fails if brax runs another number of epochs than asked, or stops recompiling (then
+    one warm-up epoch would do)."""
+    from benchmarks.vs_brax import BRAX_WARMUP_EPOCHS, brax_sps
+    from jaxnav import config as config_lib
+
+    overrides = ["ppo.num_envs=16", "ppo.unroll_length=4", "ppo.num_minibatches=1", "ppo.update_epochs=1"]
+    cfg = config_lib.load("configs/smoke.yaml", overrides)
+    row = brax_sps(cfg, iterations=1, reps=2, hidden=(8,))
+    sps = row["sps_epochs"]
+    assert len(sps) == BRAX_WARMUP_EPOCHS + 2
+    assert row["steps_per_s"] == float(np.median(sps[BRAX_WARMUP_EPOCHS:]))
+    # Each warm-up epoch compiles (seconds), a timed one runs 64 env steps (milliseconds).
+    assert max(sps[:BRAX_WARMUP_EPOCHS]) < 0.2 * min(sps[BRAX_WARMUP_EPOCHS:]), sps

@@ -12,7 +12,7 @@ brax (`brax.training.agents.ppo.train`, its own vmap/auto-reset/episode wrappers
 off) uses MLPs of about jaxnav's parameter count, or with `--brax-networks conv` jaxnav's own
 encoder + trunk in each of its (separate) policy and value networks; its steps/s is the median of brax's own
 `training/sps` over `--reps` epochs after two warm-up epochs: brax compiles its training epoch on the
-first call and again on the second, which ran 5-23x slower than the epochs after it on H100s
+first call and again on the second, which ran 4.5-23x slower than the epochs after it on H100s
 (87x on a 2-core CPU). Until session 79 that second epoch was among the timed ones: a median of
 four then averaged the two slower steady epochs, which put brax's figure 0.02-0.8% low. jaxnav's is
 `benchmarks.train_throughput`'s measure: the median of `--reps` compiled calls of

@@ -12,9 +12,10 @@ brax (`brax.training.agents.ppo.train`, its own vmap/auto-reset/episode wrappers
 off) uses MLPs of about jaxnav's parameter count, or with `--brax-networks conv` jaxnav's own
 encoder + trunk in each of its (separate) policy and value networks; its steps/s is the median of brax's own
 `training/sps` over `--reps` epochs after two warm-up epochs: brax compiles its training epoch on the
-first call and again on the second, which ran 4.5-23x slower than the epochs after it on H100s
-(87x on a 2-core CPU). Until session 79 that second epoch was among the timed ones: a median of
-four then averaged the two slower steady epochs, which put brax's figure 0.02-0.8% low. jaxnav's is
+first call and again on the second, which ran 3.4-58x slower than the epochs after it in the H100
+runs kept in benchmarks/results/ (87x on a 2-core CPU). Until session 79 that second epoch was among the
+timed ones: a median of four then averaged the two slower steady epochs, which put brax's figure up
+to 0.8% low. jaxnav's is
 `benchmarks.train_throughput`'s measure: the median of `--reps` compiled calls of
 `--iterations` iterations after a warm-up, from staggered episode clocks so that the timed steps
 reset envs as training does (since session 77; before, jaxnav's side timed almost no resets).
@@ -163,7 +164,7 @@ def brax_sps(
         network=network,
         params=int(n_params),
         first_epoch_incl_compile_s=t_first[0] - t0 if t_first else float("nan"),
-        warmup_s=t_first[BRAX_WARMUP_EPOCHS - 1] - t0,  # both compiling epochs
+        warmup_s=t_first[BRAX_WARMUP_EPOCHS - 1] - t0,  # brax's setup and both compiling epochs
         steps_per_s=median(timed),
         sps_epochs=sps,
     )
@@ -186,6 +187,8 @@ def main() -> None:
     p.add_argument("--json", default=None)
     p.add_argument("overrides", nargs="*")
     args = p.parse_args()
+    if args.reps < 1 or args.iterations < 1:
+        p.error(f"--reps and --iterations must be >= 1, got {args.reps} and {args.iterations}")
     print(f"device {device_name()}  versions {versions()}")
     # Both trainers step the same env: brax vmaps NavEnv.step, which would remake the LiDAR's
     # candidate lists per env every step (VecNavEnv remakes them batch-wide, when due), so the

@@ -148,7 +148,7 @@ def test_bytes_floor_counts_each_tensor_once_per_pass():
     assert standard == {"conv1", "conv2", "conv3", "conv4", "embed"}
 
 
-@pytest.mark.slow  # about 1 min of CPU compile (brax compiles its epoch twice)
+@pytest.mark.slow  # about 35 s of CPU compile (brax compiles its epoch twice)
 def test_vs_brax_times_brax_epochs_after_both_compiling_ones():
     """brax's PPO compiles its training epoch on the first call and again on the second: both are
     warm-up, and only the `reps` epochs after them are timed (until session 79 the second one was

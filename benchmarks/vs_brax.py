@@ -35,8 +35,7 @@ from jaxnav import config as config_lib
 from jaxnav.agents.networks import NetworkConfig, shared_torso
 from jaxnav.env import NavEnv
 
-# brax compiles its training epoch on the first call and again on the second, so neither is timed
-# (the second ran at 161-323k env steps/s against 3.7-3.8M after it on H100s, sessions 78-79).
+# brax compiles its training epoch on the first call and again on the second (module docstring).
 BRAX_WARMUP_EPOCHS = 2
 
 
@@ -163,7 +162,7 @@ def brax_sps(
         trainer="brax ppo",
         network=network,
         params=int(n_params),
-        first_epoch_incl_compile_s=t_first[0] - t0 if t_first else float("nan"),
+        first_epoch_incl_compile_s=t_first[0] - t0,  # len(sps) == epochs >= 3, checked above
         warmup_s=t_first[BRAX_WARMUP_EPOCHS - 1] - t0,  # brax's setup and both compiling epochs
         steps_per_s=median(timed),
         sps_epochs=sps,

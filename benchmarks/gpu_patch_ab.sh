@@ -18,7 +18,7 @@
 # end: the device returns only about 8 files from $OUT (a run that wrote nine lost one, session 71).
 # UPD_ARGS and TT_ARGS replace the two benchmarks' arguments (small sizes to try it on a CPU).
 # TT=0 skips part 2 (a screen: the update alone), UPD=0 part 1 (a candidate outside the network).
-# About 250 s on a GPU, 100 s with TT=0 (timeouts: 4 x 60 + 130 + 3 x 80 s); ENV=1 adds about 120
+# About 250 s on a GPU, 100 s with TT=0 (timeouts: 90 + 3 x 60 + 130 + 3 x 80 s); ENV=1 adds about 120
 # s (ENV_ARGS). AB_JSON names the summary file (two A/Bs in one command keep both).
 set -o pipefail
 : "${PATCH:?set PATCH to a patch file of the candidate}"
@@ -56,7 +56,7 @@ ab() {
   done
 }
 [ "${ENV:-0}" = 1 ] && ab env "base cand base cand" 60 60 benchmarks.env_throughput "$ENV_ARGS"
-[ "${UPD:-1}" != 0 ] && ab upd "base cand base cand" 60 60 benchmarks.network_variants "$UPD_ARGS"
+[ "${UPD:-1}" != 0 ] && ab upd "base cand base cand" "${UPD_FIRST_TIMEOUT:-90}" 60 benchmarks.network_variants "$UPD_ARGS"
 if [ "${TT:-1}" != 0 ]; then
   export JAX_COMPILATION_CACHE_DIR=${JAX_COMPILATION_CACHE_DIR:-/tmp/jaxnav_jit_cache}
   # The first training process compiles cold: it ran past 85 s on a fresh machine in session 65.

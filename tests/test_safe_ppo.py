@@ -244,6 +244,47 @@ def test_conv_lowerings_compute_the_same_function_with_the_same_params(dsc, impl
     np.testing.assert_allclose(v2.reshape(-1), v, rtol=1e-5, atol=1e-6)
 
 
+@pytest.mark.parametrize(
+    ("grid", "kernel", "stride"),
+    [((9, 2), (3, 3), (3, 2)), ((10, 1), (5, 3), (5, 2)), ((6, 3), (3, 5), (3, 3)), ((4, 2), (1, 3), (1, 2))],
+)
+def test_tiling_depthwise_conv_is_the_tap_matrix_product_with_its_gradient(grid, kernel, stride):
+    """A depthwise conv whose windows tile the grid (dsc4's 3x3, stride (3, 2) on [9, 2], and
+    other tilings) computes the tap-matrix product of the matmul lowering, with the same
+    gradients for x and the taps (its backward is hand-written)."""
+    from jaxnav.agents.networks import _tap_matrix, _tiled_depthwise, _tiles
+
+    (h, w), c, n = grid, 5, 7
+    assert _tiles(h, w, kernel, stride)
+    kx, kt, kg = jax.random.split(jax.random.key(0), 3)
+    x = jax.random.normal(kx, (c, n, h, w))
+    taps = jax.random.normal(kt, (kernel[0] * kernel[1], c))
+    s = jnp.asarray(_tap_matrix(h, w, kernel, stride))
+
+    def matmul(x, taps):
+        m = jnp.einsum("tio,tc->cio", s, taps)
+        return jnp.einsum("cbi,cio->cbo", x.reshape(c, n, h * w), m).reshape(c, n, -1, 1)
+
+    y = _tiled_depthwise(x, taps, kernel, stride)
+    np.testing.assert_allclose(y, matmul(x, taps), rtol=1e-5, atol=1e-5)
+    g = jax.random.normal(kg, y.shape)  # a cotangent that is not all ones
+    ours = jax.vjp(lambda a, b: _tiled_depthwise(a, b, kernel, stride), x, taps)[1](g)
+    theirs = jax.vjp(matmul, x, taps)[1](g)
+    for a, b in zip(ours, theirs, strict=True):
+        np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-5)
+
+
+def test_only_dsc4_of_the_paper_layers_tiles_its_grid():
+    """The window-sum lowering applies to dsc4 alone; overlapping windows (conv1-dsc3) keep the
+    matmul."""
+    from jaxnav.agents.networks import CONV_LAYOUT, _tiles
+
+    grids = [(36, 4), (18, 4), (9, 4), (9, 2)]  # each layer's input grid
+    assert [_tiles(*g, k, s) for g, (k, s) in zip(grids, CONV_LAYOUT, strict=True)] == [False, False, False, True]
+    assert not _tiles(9, 3, (3, 3), (3, 2))  # two output elevations
+    assert not _tiles(10, 2, (3, 3), (3, 2))  # azimuth not a multiple of the stride
+
+
 def test_elu_has_jax_elu_values_and_gradients_and_keeps_only_its_output():
     """`networks.elu` is `jax.nn.elu` with a backward that reads the output: the same values and
     gradients, bit for bit, and one residual (y) where jax's autodiff keeps more."""

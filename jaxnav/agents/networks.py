@@ -36,6 +36,8 @@ from jax import lax
 from jaxnav.agents.distributions import Beta
 from jaxnav.configlib import param, validate
 
+Pair = tuple[int, int]  # (azimuth, elevation)
+
 
 @dataclasses.dataclass(frozen=True)
 class NetworkConfig:
@@ -62,7 +64,9 @@ class NetworkConfig:
     # flattened grid ([B, H*W] x [H*W, Ho*Wo], the matrix built from the taps), batched over
     # channels, so the tap and bias gradients are a batched GEMM and minor-axis sums, not
     # reductions over the batch. Transposed once in and once out (batch-first, the same
-    # matmuls ran 1.01x: XLA wrapped them in transposes; RESULTS.md, session 63).
+    # matmuls ran 1.01x: XLA wrapped them in transposes; RESULTS.md, session 63). dsc4's
+    # windows tile its [9, 2] grid, so it is window sums instead, with a written-out backward
+    # (`_tiled_depthwise`: training 1.024x on an H100, session 80).
     conv_impl: str = param("folded", choices=("shifted", "folded", "hybrid", "bmm_cm"))
     # "mlp" replaces the conv stack by two dense layers of about the same parameter count (the
     # LiDAR grid flattened): not the paper's network, but the like-for-like network for
@@ -166,6 +170,68 @@ def _tap_matrix(h: int, w: int, kernel: tuple[int, int], stride: tuple[int, int]
     return s.reshape(kh * kw, h * w, az.shape[-1] * el.shape[-1])
 
 
+def _tiles(h: int, w: int, kernel: Pair, stride: Pair) -> bool:
+    """Whether a (kh, kw) kernel with this stride reads every input of an [h, w] grid once, in
+    windows that tile it: azimuth kernel = stride (circular, h a multiple of it) and one output
+    elevation whose window covers all w inputs (dsc4: 3x3, stride (3, 2) on [9, 2])."""
+    (kh, kw), (sh, sw) = kernel, stride
+    return kh == sh and h % sh == 0 and -(-w // sw) == 1 and w - 1 <= kw // 2
+
+
+def _block_taps(taps: jax.Array, kernel: Pair, w: int) -> jax.Array:
+    """The [kh * kw, C] taps of a tiling depthwise conv as the float32 weights [C, 1, 1, kh, W] of
+    x's blocks of kh azimuth rows from row 0. Output h's window is rows kh*h - kh//2 ..
+    kh*h + kh//2, so row k of block h takes tap (k + kh//2) mod kh; the elevation taps used are
+    kw//2 .. kw//2 + W - 1 (the others fall in the zero padding)."""
+    kh, kw = kernel
+    t = taps.reshape(kh, kw, -1)[:, kw // 2 : kw // 2 + w].transpose(2, 0, 1)  # [C, kh, W]
+    return jnp.roll(t, -(kh // 2), axis=1)[:, None, None].astype(jnp.float32)
+
+
+@functools.partial(jax.custom_vjp, nondiff_argnums=(2, 3))
+def _tiled_depthwise(x: jax.Array, taps: jax.Array, kernel: Pair, stride: Pair) -> jax.Array:
+    """A depthwise conv of channel-major x [C, B, H, W] whose windows tile the grid (`_tiles`),
+    as [C, B, H / kh, 1]: weighted sums over blocks of x, no matmul. The first kh - kh//2 rows of
+    block h end window h, the others begin window h + 1, so the two partial sums are added with
+    the second rolled by one output (a roll of the small output, not of x).
+
+    The backward is written out: x's gradient is the output's, spread over each window and
+    weighted (elementwise, so XLA fuses it into the layer below: no [C, B, H, W] gradient comes
+    from a matmul), and the taps' gradient is one batched GEMM over the batch, as the matmul
+    lowering's. Against that lowering on an H100, training ran 1.024x; with autodiff's backward
+    the update ran 0.87x, and with a rolled x 0.96x (RESULTS.md, session 80)."""
+    return _tiled_fwd(x, taps, kernel, stride)[0]
+
+
+def _tiled_fwd(x: jax.Array, taps: jax.Array, kernel: Pair, stride: Pair) -> tuple[jax.Array, tuple]:
+    (kh, _), (c, n, h, w) = kernel, x.shape
+    r = kh - kh // 2
+    # Products and sums in float32, as the matmul lowering accumulates.
+    p = x.reshape(c, n, h // kh, kh, w).astype(jnp.float32) * _block_taps(taps, kernel, w)
+    y = p[..., :r, :].sum(axis=(-2, -1)) + jnp.roll(p[..., r:, :].sum(axis=(-2, -1)), 1, axis=-1)
+    return y.astype(x.dtype)[..., None], (x, taps)
+
+
+def _tiled_bwd(kernel: Pair, stride: Pair, res: tuple, g: jax.Array) -> tuple[jax.Array, jax.Array]:
+    (x, taps), kh, (c, n, h, w) = res, kernel[0], res[0].shape
+    g = g[..., 0]  # [C, B, H / kh]
+    # Row k of block h fed window h (k < kh - kh//2) or h + 1: a select between the small output
+    # gradient and its roll. Rolling x's gradient itself (a concatenate in the fusion of the
+    # layer below) ran that fusion at 0.93 TB/s on an H100.
+    rows = lax.broadcasted_iota(jnp.int32, (kh, 1), 0)
+    gf = g.astype(jnp.float32)
+    gk = jnp.where(rows < kh - kh // 2, gf[..., None, None], jnp.roll(gf, -1, axis=-1)[..., None, None])
+    dx = (gk * _block_taps(taps, kernel, w)).astype(x.dtype).reshape(c, n, h, w)
+    # dm[c, i, o] = sum over the batch of x[c, b, i] g[c, b, o]; each tap's gradient sums the
+    # entries it fed (`_tap_matrix`).
+    dm = jnp.einsum("cbi,cbo->cio", x.reshape(c, n, h * w), g)
+    s = jnp.asarray(_tap_matrix(h, w, kernel, stride), dm.dtype)
+    return dx, jnp.einsum("tio,cio->tc", s, dm).astype(taps.dtype)
+
+
+_tiled_depthwise.defvjp(_tiled_fwd, _tiled_bwd)
+
+
 def _az_patches(x: jax.Array, kh: int, sh: int) -> jax.Array:
     """[B, H, F] -> [B, ceil(H / sh), kh * F]: circular azimuth patches of a folded tensor
     (the kh strided azimuth views, tap-major)."""
@@ -224,7 +290,7 @@ class Conv(nn.Module):
 class DepthwiseConv(nn.Module):
     """Per-channel 2-D conv as a sum of shifted multiply-adds (or, folded, one matmul) of
     x [B, H, W, C]; with lowering "bmm", one matmul per channel of x [C, B, H, W] (channel-major
-    in and out)."""
+    in and out), or window sums where the windows tile the grid (`_tiles`)."""
 
     kernel: tuple[int, int]
     stride: tuple[int, int]
@@ -240,6 +306,8 @@ class DepthwiseConv(nn.Module):
         w = self.param("kernel", nn.initializers.normal(np.sqrt(1.0 / taps)), (taps, c)).astype(self.dtype)
         b = self.param("bias", nn.initializers.zeros, (c,))
         x = x.astype(self.dtype)
+        if bmm and _tiles(x.shape[2], wd, self.kernel, self.stride):
+            return _plus(_tiled_depthwise(x, w, self.kernel, self.stride), b, channels_first=True)
         if bmm:
             _, n, h, _ = x.shape
             m = jnp.einsum("tio,tc->cio", jnp.asarray(_tap_matrix(h, wd, self.kernel, self.stride), w.dtype), w)

@@ -246,12 +246,20 @@ def test_conv_lowerings_compute_the_same_function_with_the_same_params(dsc, impl
 
 @pytest.mark.parametrize(
     ("grid", "kernel", "stride"),
-    [((9, 2), (3, 3), (3, 2)), ((10, 1), (5, 3), (5, 2)), ((6, 3), (3, 5), (3, 3)), ((4, 2), (1, 3), (1, 2))],
+    [
+        ((9, 2), (3, 3), (3, 2)),  # dsc4; three outputs, so a reversed roll shows
+        ((10, 1), (5, 3), (5, 2)),
+        ((6, 3), (3, 5), (3, 3)),
+        ((4, 2), (1, 3), (1, 2)),
+        ((8, 1), (2, 3), (2, 2)),  # even kh: windows rows 2h - 1 .. 2h
+        ((9, 2), (3, 4), (3, 2)),  # even kw
+    ],
 )
 def test_tiling_depthwise_conv_is_the_tap_matrix_product_with_its_gradient(grid, kernel, stride):
     """A depthwise conv whose windows tile the grid (dsc4's 3x3, stride (3, 2) on [9, 2], and
     other tilings) computes the tap-matrix product of the matmul lowering, with the same
-    gradients for x and the taps (its backward is hand-written)."""
+    gradients for x and the taps (its backward is hand-written), in float32 and, with the
+    primal dtypes kept, in bfloat16."""
     from jaxnav.agents.networks import _tap_matrix, _tiled_depthwise, _tiles
 
     (h, w), c, n = grid, 5, 7
@@ -272,6 +280,11 @@ def test_tiling_depthwise_conv_is_the_tap_matrix_product_with_its_gradient(grid,
     theirs = jax.vjp(matmul, x, taps)[1](g)
     for a, b in zip(ours, theirs, strict=True):
         np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-5)
+    xb, tb, gb = (v.astype(jnp.bfloat16) for v in (x, taps, g))
+    yb, vjp = jax.vjp(lambda a, b: _tiled_depthwise(a, b, kernel, stride), xb, tb)
+    dxb, dtb = vjp(gb)
+    assert yb.dtype == dxb.dtype == dtb.dtype == jnp.bfloat16
+    np.testing.assert_allclose(np.asarray(yb, np.float32), matmul(xb, tb).astype(np.float32), rtol=2e-2, atol=2e-2)
 
 
 def test_only_dsc4_of_the_paper_layers_tiles_its_grid():
@@ -281,8 +294,12 @@ def test_only_dsc4_of_the_paper_layers_tiles_its_grid():
 
     grids = [(36, 4), (18, 4), (9, 4), (9, 2)]  # each layer's input grid
     assert [_tiles(*g, k, s) for g, (k, s) in zip(grids, CONV_LAYOUT, strict=True)] == [False, False, False, True]
-    assert not _tiles(9, 3, (3, 3), (3, 2))  # two output elevations
+    # Each case fails one condition alone.
+    assert not _tiles(9, 2, (5, 3), (3, 2))  # azimuth kernel != stride
     assert not _tiles(10, 2, (3, 3), (3, 2))  # azimuth not a multiple of the stride
+    assert not _tiles(9, 3, (3, 5), (3, 2))  # two output elevations
+    assert not _tiles(9, 3, (3, 3), (3, 3))  # the window, -1..1, misses elevation 2
+    assert not _tiles(9, 2, (3, 2), (3, 2))  # even kw: the window, -1..0, misses elevation 1
 
 
 def test_elu_has_jax_elu_values_and_gradients_and_keeps_only_its_output():

@@ -4,8 +4,9 @@ The LiDAR grid [B, 36, 4] (azimuth x elevation) passes four convolutions with as
 kernels and progressive downsampling; the last two are depthwise-separable (`dsc=True`) or
 standard (`dsc=False`, the Vanilla PPO ablation). Azimuth is circular, so it is padded by
 wrap-around; elevation is zero-padded. Convolutions are written as matmuls over gathered
-patches and shifted multiply-adds (`NetworkConfig.conv_impl` picks how): on such tiny tensors
-they beat `nn.Conv` with `feature_group_count` on a GPU.
+patches and shifted multiply-adds (`NetworkConfig.conv_impl` picks how), and under `bmm_cm`
+dsc4's depthwise conv, whose windows tile its grid, as window sums: on such tiny tensors they
+beat `nn.Conv` with `feature_group_count` on a GPU.
 
 Default layer sizes and their parameter counts (`python -m jaxnav.train --summary` prints them):
 
@@ -173,16 +174,17 @@ def _tap_matrix(h: int, w: int, kernel: tuple[int, int], stride: tuple[int, int]
 def _tiles(h: int, w: int, kernel: Pair, stride: Pair) -> bool:
     """Whether a (kh, kw) kernel with this stride reads every input of an [h, w] grid once, in
     windows that tile it: azimuth kernel = stride (circular, h a multiple of it) and one output
-    elevation whose window covers all w inputs (dsc4: 3x3, stride (3, 2) on [9, 2])."""
+    elevation whose window, -kw//2 .. kw - 1 - kw//2, covers all w inputs (dsc4: 3x3, stride
+    (3, 2) on [9, 2])."""
     (kh, kw), (sh, sw) = kernel, stride
-    return kh == sh and h % sh == 0 and -(-w // sw) == 1 and w - 1 <= kw // 2
+    return kh == sh and h % sh == 0 and -(-w // sw) == 1 and kw // 2 + w <= kw
 
 
 def _block_taps(taps: jax.Array, kernel: Pair, w: int) -> jax.Array:
     """The [kh * kw, C] taps of a tiling depthwise conv as the float32 weights [C, 1, 1, kh, W] of
     x's blocks of kh azimuth rows from row 0. Output h's window is rows kh*h - kh//2 ..
-    kh*h + kh//2, so row k of block h takes tap (k + kh//2) mod kh; the elevation taps used are
-    kw//2 .. kw//2 + W - 1 (the others fall in the zero padding)."""
+    kh*h + kh - 1 - kh//2, so row k of block h takes tap (k + kh//2) mod kh; the elevation taps
+    used are kw//2 .. kw//2 + W - 1 (the others fall in the zero padding)."""
     kh, kw = kernel
     t = taps.reshape(kh, kw, -1)[:, kw // 2 : kw // 2 + w].transpose(2, 0, 1)  # [C, kh, W]
     return jnp.roll(t, -(kh // 2), axis=1)[:, None, None].astype(jnp.float32)
@@ -199,7 +201,7 @@ def _tiled_depthwise(x: jax.Array, taps: jax.Array, kernel: Pair, stride: Pair) 
     weighted (elementwise, so XLA fuses it into the layer below: no [C, B, H, W] gradient comes
     from a matmul), and the taps' gradient is one batched GEMM over the batch, as the matmul
     lowering's. Against that lowering on an H100, training ran 1.024x; with autodiff's backward
-    the update ran 0.87x, and with a rolled x 0.96x (RESULTS.md, session 80)."""
+    the update ran 0.865x, and with a rolled x 0.963x (RESULTS.md, session 80)."""
     return _tiled_fwd(x, taps, kernel, stride)[0]
 
 
@@ -213,7 +215,8 @@ def _tiled_fwd(x: jax.Array, taps: jax.Array, kernel: Pair, stride: Pair) -> tup
 
 
 def _tiled_bwd(kernel: Pair, stride: Pair, res: tuple, g: jax.Array) -> tuple[jax.Array, jax.Array]:
-    (x, taps), kh, (c, n, h, w) = res, kernel[0], res[0].shape
+    x, taps = res
+    kh, (c, n, h, w) = kernel[0], x.shape
     g = g[..., 0]  # [C, B, H / kh]
     # Row k of block h fed window h (k < kh - kh//2) or h + 1: a select between the small output
     # gradient and its roll. Rolling x's gradient itself (a concatenate in the fusion of the

@@ -20,6 +20,8 @@
 # TT=0 skips part 2 (a screen: the update alone), UPD=0 part 1 (a candidate outside the network).
 # About 250 s on a GPU, 100 s with TT=0 (timeouts: 90 + 3 x 60 + 130 + 3 x 80 s); ENV=1 adds about 120
 # s (ENV_ARGS). AB_JSON names the summary file (two A/Bs in one command keep both).
+# Do not wrap it in a shorter outer `timeout`: that kills this shell but not the benchmark it is
+# running, which then runs beside the next command (session 80 lost a pair of runs to that).
 set -o pipefail
 : "${PATCH:?set PATCH to a patch file of the candidate}"
 OUT=${OUT:-/tmp/jaxnav_out}

@@ -58,7 +58,7 @@ ab() {
   done
 }
 [ "${ENV:-0}" = 1 ] && ab env "base cand base cand" 60 60 benchmarks.env_throughput "$ENV_ARGS"
-[ "${UPD:-1}" != 0 ] && ab upd "base cand base cand" "${UPD_FIRST_TIMEOUT:-90}" 60 benchmarks.network_variants "$UPD_ARGS"
+[ "${UPD:-1}" != 0 ] && ab upd "base cand base cand" 90 60 benchmarks.network_variants "$UPD_ARGS"
 if [ "${TT:-1}" != 0 ]; then
   export JAX_COMPILATION_CACHE_DIR=${JAX_COMPILATION_CACHE_DIR:-/tmp/jaxnav_jit_cache}
   # The first training process compiles cold: it ran past 85 s on a fresh machine in session 65.

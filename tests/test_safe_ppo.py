@@ -260,18 +260,14 @@ def test_tiling_depthwise_conv_is_the_tap_matrix_product_with_its_gradient(grid,
     other tilings) computes the tap-matrix product of the matmul lowering, with the same
     gradients for x and the taps (its backward is hand-written), in float32 and, with the
     primal dtypes kept, in bfloat16."""
-    from jaxnav.agents.networks import _tap_matrix, _tiled_depthwise, _tiles
+    from jaxnav.agents.networks import _tap_matmul, _tiled_depthwise, _tiles
 
     (h, w), c, n = grid, 5, 7
     assert _tiles(h, w, kernel, stride)
     kx, kt, kg = jax.random.split(jax.random.key(0), 3)
     x = jax.random.normal(kx, (c, n, h, w))
     taps = jax.random.normal(kt, (kernel[0] * kernel[1], c))
-    s = jnp.asarray(_tap_matrix(h, w, kernel, stride))
-
-    def matmul(x, taps):
-        m = jnp.einsum("tio,tc->cio", s, taps)
-        return jnp.einsum("cbi,cio->cbo", x.reshape(c, n, h * w), m).reshape(c, n, -1, 1)
+    matmul = functools.partial(_tap_matmul, kernel=kernel, stride=stride)  # the bmm lowering
 
     y = _tiled_depthwise(x, taps, kernel, stride)
     np.testing.assert_allclose(y, matmul(x, taps), rtol=1e-5, atol=1e-5)

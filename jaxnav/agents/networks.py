@@ -171,6 +171,16 @@ def _tap_matrix(h: int, w: int, kernel: tuple[int, int], stride: tuple[int, int]
     return s.reshape(kh * kw, h * w, az.shape[-1] * el.shape[-1])
 
 
+def _tap_matmul(x: jax.Array, taps: jax.Array, kernel: Pair, stride: Pair) -> jax.Array:
+    """A depthwise conv of channel-major x [C, B, H, W] with taps [kh * kw, C] as one matmul per
+    channel over the flattened grid ([B, H*W] x [H*W, Ho*Wo], the matrix built from the taps by
+    `_tap_matrix`), batched over channels: [C, B, Ho, Wo]."""
+    c, n, h, w = x.shape
+    m = jnp.einsum("tio,tc->cio", jnp.asarray(_tap_matrix(h, w, kernel, stride), taps.dtype), taps)
+    y = jnp.einsum("cbi,cio->cbo", x.reshape(c, n, h * w), m)
+    return y.reshape(c, n, -(-h // stride[0]), -(-w // stride[1]))
+
+
 def _tiles(h: int, w: int, kernel: Pair, stride: Pair) -> bool:
     """Whether a (kh, kw) kernel with this stride reads every input of an [h, w] grid once, in
     windows that tile it: azimuth kernel = stride (circular, h a multiple of it) and one output
@@ -199,9 +209,10 @@ def _tiled_depthwise(x: jax.Array, taps: jax.Array, kernel: Pair, stride: Pair) 
 
     The backward is written out: x's gradient is the output's, spread over each window and
     weighted (elementwise, so XLA fuses it into the layer below: no [C, B, H, W] gradient comes
-    from a matmul), and the taps' gradient is one batched GEMM over the batch, as the matmul
-    lowering's. Against that lowering on an H100, training ran 1.024x; with autodiff's backward
-    the update ran 0.865x, and with a rolled x 0.963x (RESULTS.md, session 80)."""
+    from a matmul), and the taps' gradient is the matmul lowering's (`_tap_matmul`'s: one
+    batched GEMM over the batch). Against that lowering on an H100, training ran
+    1.024x; with autodiff's backward the update ran 0.865x, and with a rolled x 0.963x
+    (RESULTS.md, session 80)."""
     return _tiled_fwd(x, taps, kernel, stride)[0]
 
 
@@ -225,8 +236,9 @@ def _tiled_bwd(kernel: Pair, stride: Pair, res: tuple, g: jax.Array) -> tuple[ja
     gf = g.astype(jnp.float32)
     gk = jnp.where(rows < kh - kh // 2, gf[..., None, None], jnp.roll(gf, -1, axis=-1)[..., None, None])
     dx = (gk * _block_taps(taps, kernel, w)).astype(x.dtype).reshape(c, n, h, w)
-    # dm[c, i, o] = sum over the batch of x[c, b, i] g[c, b, o]; each tap's gradient sums the
-    # entries it fed (`_tap_matrix`).
+    # The taps' gradient as `_tap_matmul`'s: dm[c, i, o] = sum over the batch of x[c, b, i]
+    # g[c, b, o], and each tap sums the entries it fed. Written here with dm as [C, H*W, Ho], the
+    # orientation timed on the GPU (autodiff of `_tap_matmul` makes [C, Ho, H*W]).
     dm = jnp.einsum("cbi,cbo->cio", x.reshape(c, n, h * w), g)
     s = jnp.asarray(_tap_matrix(h, w, kernel, stride), dm.dtype)
     return dx, jnp.einsum("tio,cio->tc", s, dm).astype(taps.dtype)
@@ -309,13 +321,9 @@ class DepthwiseConv(nn.Module):
         w = self.param("kernel", nn.initializers.normal(np.sqrt(1.0 / taps)), (taps, c)).astype(self.dtype)
         b = self.param("bias", nn.initializers.zeros, (c,))
         x = x.astype(self.dtype)
-        if bmm and _tiles(x.shape[2], wd, self.kernel, self.stride):
-            return _plus(_tiled_depthwise(x, w, self.kernel, self.stride), b, channels_first=True)
         if bmm:
-            _, n, h, _ = x.shape
-            m = jnp.einsum("tio,tc->cio", jnp.asarray(_tap_matrix(h, wd, self.kernel, self.stride), w.dtype), w)
-            y = jnp.einsum("cbi,cio->cbo", x.reshape(c, n, h * wd), m).reshape(c, n, -(-h // sh), -(-wd // sw))
-            return _plus(y, b, channels_first=True)
+            conv = _tiled_depthwise if _tiles(x.shape[2], wd, self.kernel, self.stride) else _tap_matmul
+            return _plus(conv(x, w, self.kernel, self.stride), b, channels_first=True)
         if self.lowering == "folded":
             y = _folded(x, _fold_kernel(w, kh, kw, sw, wd, depthwise=True), kh, sh, c)
         else:

@@ -34,6 +34,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import lax
 
+from jaxnav.agents import fused_dense
 from jaxnav.agents.distributions import Beta
 from jaxnav.configlib import param, validate
 
@@ -67,7 +68,8 @@ class NetworkConfig:
     # reductions over the batch. Transposed once in and once out (batch-first, the same
     # matmuls ran 1.01x: XLA wrapped them in transposes; RESULTS.md, session 63). dsc4's
     # windows tile its [9, 2] grid, so it is window sums instead, with a written-out backward
-    # (`_tiled_depthwise`: training 1.024x on an H100, session 80).
+    # (`_tiled_depthwise`: training 1.024x on an H100, session 80). On one GPU each pointwise
+    # conv, its bias and its ELU are one Pallas kernel (`fused_dense`: 1.037x, session 81).
     conv_impl: str = param("folded", choices=("shifted", "folded", "hybrid", "bmm_cm"))
     # "mlp" replaces the conv stack by two dense layers of about the same parameter count (the
     # LiDAR grid flattened): not the paper's network, but the like-for-like network for
@@ -339,16 +341,31 @@ class Dense(nn.Module):
     features: int
     dtype: jnp.dtype = jnp.float32
     channels_first: bool = False
+    # Applied to the output under the named scope `act_scope`. `elu` with `channels_first` is,
+    # on a GPU, one Pallas kernel with the matmul and the bias (`fused_dense`: the
+    # pre-activation never reaches memory).
+    act: Callable | None = None
+    act_scope: str = "act"
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
         axis = 0 if self.channels_first else x.ndim - 1
         kernel = self.param("kernel", nn.initializers.lecun_normal(), (x.shape[axis], self.features))
         bias = self.param("bias", nn.initializers.zeros, (self.features,))
-        x, kernel = x.astype(self.dtype), kernel.astype(self.dtype)
+        x = x.astype(self.dtype)
+        if self.act is elu and self.channels_first and fused_dense.runs(x.shape[0], self.features, x[0].size):
+            with jax.named_scope(self.act_scope):
+                y = fused_dense.dense_elu(x.reshape(x.shape[0], -1), kernel, bias)
+            return y.reshape(self.features, *x.shape[1:])
+        kernel = kernel.astype(self.dtype)
         if self.channels_first:  # kernel first: dot_general puts the output features first
-            return _plus(lax.dot_general(kernel, x, (((0,), (0,)), ((), ()))), bias, channels_first=True)
-        return _plus(lax.dot_general(x, kernel, (((axis,), (0,)), ((), ()))), bias)
+            y = _plus(lax.dot_general(kernel, x, (((0,), (0,)), ((), ()))), bias, channels_first=True)
+        else:
+            y = _plus(lax.dot_general(x, kernel, (((axis,), (0,)), ((), ()))), bias)
+        if self.act is None:
+            return y
+        with jax.named_scope(self.act_scope):
+            return self.act(y)
 
 
 class LidarEncoder(nn.Module):
@@ -383,13 +400,16 @@ class LidarEncoder(nn.Module):
                 if cm and i == 2:
                     x = x.transpose(3, 0, 1, 2)  # [B, H, W, C] -> [C, B, H, W]
                 dw = DepthwiseConv(kernel, stride, dtype=dt, lowering=dw_lowering, name=f"{layer}_depthwise")
-                x = Dense(ch, dtype=dt, channels_first=cm, name=f"{layer}_pointwise")(dw(x))
+                # The activation under `{layer}_act` (named, so that a kernel profile can tell
+                # which layer's activation a kernel is), inside the pointwise layer: with
+                # `bmm_cm` the two may be one kernel.
+                pw = Dense(ch, dt, channels_first=cm, act=act, act_scope=f"{layer}_act", name=f"{layer}_pointwise")
+                x = pw(dw(x))
             else:
                 layer = f"conv{i + 1}"
                 x = Conv(ch, kernel, stride, dtype=dt, lowering=lowering, name=layer)(x)
-            # Named, so that a kernel profile can tell which layer's activation a kernel is.
-            with jax.named_scope(f"{layer}_act"):
-                x = act(x)
+                with jax.named_scope(f"{layer}_act"):
+                    x = act(x)
         if cm:
             x = x.transpose(1, 2, 3, 0)  # back to [B, H, W, C]: the embedding's input order
         return x.reshape(*lead, -1)

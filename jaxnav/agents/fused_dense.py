@@ -50,7 +50,8 @@ def fits(k: int, n: int, m: int, block: int = BLOCK) -> bool:
 def _kernel(x_ref, wt_ref, b_ref, o_ref):
     acc = jnp.dot(wt_ref[...], x_ref[...], preferred_element_type=F32)  # [N, block]
     pre = acc + b_ref[...][:, None]
-    # No expm1 in the Triton lowering; in float32 exp - 1 is within a bfloat16 ulp of it.
+    # No expm1 in the Triton lowering; in float32, exp - 1 is within 1.4e-7 of it (absolute), far
+    # below a bfloat16 ulp of the output.
     o_ref[...] = jnp.where(pre > 0, pre, jnp.exp(jnp.minimum(pre, 0.0)) - 1.0).astype(o_ref.dtype)
 
 

@@ -34,7 +34,10 @@ mkdir -p "$OUT"
 rm -rf "$RUNS" && mkdir -p "$RUNS"
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader 2>/dev/null
 git log --oneline -1
-git apply --check "$PATCH" || exit 1
+# Only the patch's jaxnav/ part is applied (a candidate may carry its tests too): restore() puts
+# back jaxnav/ alone (session 81 lost an A/B to a patch that also added tests/ files).
+APPLY=(git apply --include='jaxnav/*' "$PATCH")
+"${APPLY[@]}" --check || exit 1
 BASE=$RUNS/jaxnav_base
 cp -a jaxnav "$BASE"
 restore() { rm -rf jaxnav && cp -a "$BASE" jaxnav; }
@@ -48,7 +51,7 @@ ab() {
   for v in $settings; do
     n=$((n + 1))
     restore
-    if [ "$v" = cand ]; then git apply "$PATCH" || exit 1; git apply --stat "$PATCH" | tail -1; fi
+    if [ "$v" = cand ]; then "${APPLY[@]}" || exit 1; "${APPLY[@]}" --stat | tail -1; fi
     echo "== $name, $v ($n)"
     # shellcheck disable=SC2086
     timeout "$limit" python -m "$bench" $args --json "$RUNS/${name}_${n}_$v.json"

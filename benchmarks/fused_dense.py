@@ -89,7 +89,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
                     variant=variant,
                     compile_s=compile_s,
                     fwd_us=t_fwd * 1e6,
-                    fwd_bwd_us=(t_fwd + t_all) * 1e6,  # the backward's call recomputes no forward
+                    fwd_bwd_us=t_all * 1e6,  # jax.vjp runs the forward for its residuals
                     fwd_gb_per_s=(x.nbytes + n * m * 2) / t_fwd / 1e9,  # x read, y written
                     max_err_vs_xla=None if ref is None else float(jnp.max(jnp.abs(y - ref))),
                 )

@@ -21,7 +21,7 @@ import jax.numpy as jnp
 
 from benchmarks.common import device_name, median, print_table, write_json
 from jaxnav.agents import fused_dense
-from jaxnav.agents.networks import Dense, elu
+from jaxnav.agents.networks import elu
 
 COLUMNS = ["layer", "variant", "compile_s", "fwd_us", "fwd_bwd_us", "fwd_gb_per_s", "max_err_vs_xla"]
 LAYERS = {"dsc3_pointwise": (64, 128, 18), "dsc4_pointwise": (128, 128, 3)}  # K, N, grid cells
@@ -29,12 +29,9 @@ LAYERS = {"dsc3_pointwise": (64, 128, 18), "dsc4_pointwise": (128, 128, 3)}  # K
 
 def _layer(variant: str, interpret: bool):
     if variant == "xla":
-        dense = Dense(0, jnp.bfloat16, channels_first=True, act=elu)  # the unfused lowering
-
-        def f(x, kernel, bias):
-            return dense.clone(features=kernel.shape[1]).apply({"params": {"kernel": kernel, "bias": bias}}, x)
-
-        return f
+        # XLA's lowering, as `networks.Dense` computes it without the kernel (not `Dense` itself,
+        # which on one GPU is the kernel: session 81's first run timed the kernel as "xla").
+        return lambda x, kernel, bias: elu(fused_dense._affine(x, kernel, bias))
     _, block, warps = variant.split(":")
     return functools.partial(fused_dense.dense_elu, block=int(block), num_warps=int(warps), interpret=interpret)
 

@@ -73,6 +73,14 @@ def _network_value_and_grad(dtype, monkeypatch=None):
     two pointwise layers (forced on this CPU, interpreted), and the shapes it ran on."""
     net, init = make_network(NetworkConfig(conv_impl="bmm_cm", compute_dtype=dtype))
     params, obs = init(jax.random.key(0)), jax.random.uniform(jax.random.key(1), (128, 157))
+    # Nonzero biases (they start at zero), so that the kernel's bias is checked here too.
+    leaves, tree = jax.tree_util.tree_flatten_with_path(params)
+    keys = jax.random.split(jax.random.key(2), len(leaves))
+    noisy = [
+        v + 0.1 * jax.random.normal(k, v.shape) if "bias" in str(p) else v
+        for (p, v), k in zip(leaves, keys, strict=True)
+    ]
+    params = jax.tree.unflatten(tree, noisy)
 
     def probe(p):
         dist, v, c = net.apply({"params": p}, obs)
@@ -120,7 +128,7 @@ def test_the_bfloat16_network_with_the_kernel_is_as_close_to_float32(monkeypatch
 
 def test_the_kernel_benchmark_times_both_lowerings_and_writes_json(tmp_path):
     """`benchmarks.fused_dense` on this CPU (the kernel interpreted): one row per layer and variant,
-    the kernel's output as XLA's to bfloat16 precision."""
+    the kernel's output as XLA's to bfloat16 precision (and not equal: the XLA row is XLA's lowering)."""
     import json
 
     from benchmarks.fused_dense import main
@@ -137,5 +145,6 @@ def test_the_kernel_benchmark_times_both_lowerings_and_writes_json(tmp_path):
         ("dsc4_pointwise", "xla"),
         ("dsc4_pointwise", "pallas:64:4"),
     ]
-    assert all(r["fwd_us"] > 0 and r["fwd_bwd_us"] > r["fwd_us"] for r in rows)
+    assert all(r["fwd_us"] > 0 and r["fwd_bwd_us"] > 0 for r in rows)  # CPU timings: no order asserted
     assert all(r["max_err_vs_xla"] < 0.05 for r in rows)
+    assert all(r["max_err_vs_xla"] > 0 for r in rows if r["variant"] != "xla")  # XLA's lowering, not the kernel

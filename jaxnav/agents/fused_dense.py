@@ -27,7 +27,7 @@ from jax.experimental import pallas as pl
 
 F32 = jnp.float32
 # Batch columns per program and Triton warps: of 64/4, 128/4, 128/8 and 256/8, 64/4 ran dsc3's
-# forward fastest on an H100 (107 us a minibatch against XLA's 130; benchmarks/fused_dense.py).
+# forward fastest on an H100 (107 us a minibatch against 112-167; benchmarks/fused_dense.py).
 BLOCK = 64
 NUM_WARPS = 4
 
@@ -43,8 +43,10 @@ def _pow2(n: int) -> bool:
 
 
 def fits(k: int, n: int, m: int, block: int = BLOCK) -> bool:
-    """Whether the kernel takes x [k, m] to [n, m]."""
-    return _pow2(k) and _pow2(n) and m % block == 0
+    """Whether the kernel takes x [k, m] to [n, m]: K and N powers of two from 16 to 256 (a
+    program holds the whole [N, K] weight and an [N, block] accumulator; the paper network's are
+    64 and 128), M a whole number of blocks."""
+    return _pow2(k) and _pow2(n) and max(k, n) <= 256 and m % block == 0
 
 
 def _kernel(x_ref, wt_ref, b_ref, o_ref):
@@ -93,7 +95,9 @@ def _bwd(block, num_warps, interpret, res, g):
     # The affine map's VJP as autodiff makes it for the XLA lowering (its recomputed forward is
     # dead code, removed by XLA): the same backward kernels as without the fused forward.
     _, vjp = jax.vjp(_affine, x, kernel, bias)
-    return vjp(jnp.where(y > 0, g, g * (y + 1)))  # the ELU's derivative from y, as `networks.elu`
+    with jax.named_scope("elu_backward"):  # as `networks.elu`'s: the ELU's derivative from y
+        d = jnp.where(y > 0, g, g * (y + 1))
+    return vjp(d)
 
 
 _dense_elu_kernel.defvjp(_fwd, _bwd)

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import math
 from collections.abc import Callable
 from typing import Any, ClassVar
 
@@ -353,7 +354,11 @@ class Dense(nn.Module):
         kernel = self.param("kernel", nn.initializers.lecun_normal(), (x.shape[axis], self.features))
         bias = self.param("bias", nn.initializers.zeros, (self.features,))
         x = x.astype(self.dtype)
-        if self.act is elu and self.channels_first and fused_dense.runs(x.shape[0], self.features, x[0].size):
+        if (
+            self.act is elu
+            and self.channels_first
+            and fused_dense.runs(x.shape[0], self.features, math.prod(x.shape[1:]))
+        ):
             with jax.named_scope(self.act_scope):
                 y = fused_dense.dense_elu(x.reshape(x.shape[0], -1), kernel, bias)
             return y.reshape(self.features, *x.shape[1:])

@@ -148,3 +148,22 @@ def test_the_kernel_benchmark_times_both_lowerings_and_writes_json(tmp_path):
     assert all(r["fwd_us"] > 0 and r["fwd_bwd_us"] > 0 for r in rows)  # CPU timings: no order asserted
     assert all(r["max_err_vs_xla"] < 0.05 for r in rows)
     assert all(r["max_err_vs_xla"] > 0 for r in rows if r["variant"] != "xla")  # XLA's lowering, not the kernel
+
+
+def _lowers_for_cuda(f, *args) -> int:
+    """How many Triton kernels `f(*args)` lowers to for a CUDA GPU, lowered on this CPU (jax's
+    export runs Pallas's Triton lowering without a GPU: a missing lowering rule or a tensor that
+    is not a power of two fails here, not in a GPU session)."""
+    from jax import export
+
+    triton = "__gpu$xla.gpu.triton"
+    checks = [export.DisabledSafetyCheck.custom_call(triton)]
+    return export.export(jax.jit(f), platforms=["cuda"], disabled_checks=checks)(*args).mlir_module().count(triton)
+
+
+def test_the_kernel_lowers_to_triton_for_a_gpu_with_its_gradient():
+    """The forward (dsc3's update shape) lowers to one Triton kernel; its VJP adds none (XLA's)."""
+    x, kernel, bias, g = _operands(64, 128, 589_824, jnp.bfloat16)
+    fused = functools.partial(fused_dense.dense_elu, block=fused_dense.BLOCK)
+    assert _lowers_for_cuda(fused, x, kernel, bias) == 1
+    assert _lowers_for_cuda(lambda *a: jax.vjp(fused, *a[:3])[1](a[3]), x, kernel, bias, g) == 1

@@ -31,7 +31,7 @@ def _layer(variant: str, interpret: bool):
     if variant == "xla":
         # XLA's lowering, as `networks.Dense` computes it without the kernel (not `Dense` itself,
         # which on one GPU is the kernel: session 81's first run timed the kernel as "xla").
-        return lambda x, kernel, bias: elu(fused_dense._affine(x, kernel, bias))
+        return lambda x, kernel, bias: elu(fused_dense.affine(x, kernel, bias))
     _, block, warps = variant.split(":")
     return functools.partial(fused_dense.dense_elu, block=int(block), num_warps=int(warps), interpret=interpret)
 

@@ -32,10 +32,11 @@ BLOCK = 64
 NUM_WARPS = 4
 
 
-def _affine(x: jax.Array, kernel: jax.Array, bias: jax.Array) -> jax.Array:
-    """kernel^T x + bias of x [K, M] in x's dtype, as `networks.Dense(channels_first=True)`."""
-    y = lax.dot_general(kernel.astype(x.dtype), x, (((0,), (0,)), ((), ())))
-    return y + bias.astype(y.dtype)[:, None]
+def affine(x: jax.Array, kernel: jax.Array, bias: jax.Array) -> jax.Array:
+    """kernel^T x + bias of channel-major x [K, ...] -> [N, ...] in x's dtype: XLA's lowering of
+    `networks.Dense(channels_first=True)`, whose VJP is also the kernel's backward."""
+    y = lax.dot_general(kernel.astype(x.dtype), x, (((0,), (0,)), ((), ())))  # features first
+    return y + bias.reshape(-1, *(1,) * (y.ndim - 1)).astype(y.dtype)
 
 
 def _pow2(n: int) -> bool:
@@ -82,7 +83,7 @@ def _pallas(x: jax.Array, kernel: jax.Array, bias: jax.Array, block: int, num_wa
 
 @functools.partial(jax.custom_vjp, nondiff_argnums=(3, 4, 5))
 def _dense_elu_kernel(x, kernel, bias, block, num_warps, interpret):
-    return _pallas(x, kernel, bias, block, num_warps, interpret)
+    return _fwd(x, kernel, bias, block, num_warps, interpret)[0]
 
 
 def _fwd(x, kernel, bias, block, num_warps, interpret):
@@ -91,13 +92,13 @@ def _fwd(x, kernel, bias, block, num_warps, interpret):
 
 
 def _bwd(block, num_warps, interpret, res, g):
+    from jaxnav.agents.networks import _elu_bwd  # networks imports this module
+
     x, kernel, bias, y = res
-    # The affine map's VJP as autodiff makes it for the XLA lowering (its recomputed forward is
-    # dead code, removed by XLA): the same backward kernels as without the fused forward.
-    _, vjp = jax.vjp(_affine, x, kernel, bias)
-    with jax.named_scope("elu_backward"):  # as `networks.elu`'s: the ELU's derivative from y
-        d = jnp.where(y > 0, g, g * (y + 1))
-    return vjp(d)
+    # XLA's backward: `networks.elu`'s (the derivative from y), then the affine map's VJP as
+    # autodiff makes it (its recomputed forward is dead code, removed by XLA).
+    _, vjp = jax.vjp(affine, x, kernel, bias)
+    return vjp(*_elu_bwd(y, g))
 
 
 _dense_elu_kernel.defvjp(_fwd, _bwd)

@@ -362,11 +362,10 @@ class Dense(nn.Module):
             with jax.named_scope(self.act_scope):
                 y = fused_dense.dense_elu(x.reshape(x.shape[0], -1), kernel, bias)
             return y.reshape(self.features, *x.shape[1:])
-        kernel = kernel.astype(self.dtype)
-        if self.channels_first:  # kernel first: dot_general puts the output features first
-            y = _plus(lax.dot_general(kernel, x, (((0,), (0,)), ((), ()))), bias, channels_first=True)
+        if self.channels_first:
+            y = fused_dense.affine(x, kernel, bias)
         else:
-            y = _plus(lax.dot_general(x, kernel, (((axis,), (0,)), ((), ()))), bias)
+            y = _plus(lax.dot_general(x, kernel.astype(self.dtype), (((axis,), (0,)), ((), ()))), bias)
         if self.act is None:
             return y
         with jax.named_scope(self.act_scope):

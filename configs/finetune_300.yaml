@@ -10,7 +10,7 @@
 #   ... env.collision_penalty=50 env.abnormal_penalty=20 total_env_steps=78643200 env.cost_ttc_weight=0.5
 seed: 0
 chunk_iterations: 10          # as in paper.yaml, so that both phases run one compiled chunk
-total_env_steps: 157286400    # 600 iterations of 8,192 x 32
+total_env_steps: 157286400    # 600 iterations of 16,384 x 16 (the shipped run: 8,192 x 32)
 init_from: checkpoints/paper_full_learner
 env:
   num_obstacles: 300
@@ -23,8 +23,8 @@ network:
   conv_impl: bmm_cm          # as in paper.yaml; init_from's base may hold another lowering
   compute_dtype: bfloat16
 ppo:
-  num_envs: 8192
-  unroll_length: 32
+  num_envs: 16384             # as in paper.yaml (session 82); the shipped run used 8,192 x 32
+  unroll_length: 16
   num_minibatches: 8
   update_epochs: 4
   learning_rate: 0.0001

@@ -5,7 +5,7 @@
 # two GPU calls: a 7.4-minute run and a warm resume) with Adam per parameter leaf
 # (`ppo.flat_optimizer`, set since, takes the same steps in fewer kernels), `jax.random.beta`
 # actions (`ppo.beta_sampler`, set since, draws the same distribution with other random numbers)
-# and 50-iteration chunks.
+# and 50-iteration chunks, at 8,192 envs x 32 steps (`ppo.num_envs`, set since: same batch).
 # Stages are rounded to whole chunks: with 10-iteration chunks they train 230 / 230 / 1,140
 # iterations (419M env steps, the plan below to 0.2%). The shipped checkpoints were trained with
 # `chunk_iterations=50` (250 / 250 / 1,150 iterations, 433M): pass that to reproduce them.
@@ -22,8 +22,12 @@ network:
   conv_impl: bmm_cm
   compute_dtype: bfloat16   # encoder matmuls only; parameters, trunk and heads stay float32
 ppo:
-  num_envs: 8192
-  unroll_length: 32
+  # The same 262,144-sample batch as the shipped model's 8,192 x 32, split over twice the envs:
+  # 1.085x the env steps/s on one H100 (an env step at 16,384 envs costs less per env), and
+  # the recipe met every target in two seeds (RESULTS.md, session 82). Pass
+  # `ppo.num_envs=8192 ppo.unroll_length=32` to reproduce the shipped checkpoints.
+  num_envs: 16384
+  unroll_length: 16
   num_minibatches: 8
   update_epochs: 4
   learning_rate: 0.0003

@@ -105,7 +105,7 @@ def test_curriculum_density_above_slots_is_rejected():
 def test_stage_fields_can_be_overridden_by_index():
     cfg = C.load("configs/paper.yaml", ["curriculum.0.env_steps=26214400", "curriculum.2.num_obstacles=250"])
     assert [s.num_obstacles for s in cfg.curriculum] == [100, 200, 250]
-    assert cfg.stage_iterations[0] == 100  # 26,214,400 / (8192 x 32)
+    assert cfg.stage_iterations[0] == 100  # 26,214,400 / (16,384 x 16)
     with pytest.raises(ConfigError, match=r"'3' must be an index in \[0, 2\]"):
         C.load("configs/paper.yaml", ["curriculum.3.env_steps=1"])
     with pytest.raises(ConfigError, match="seed is not a section"):

@@ -20,7 +20,7 @@ def stagger_clocks(state: Any, max_steps: int, key: jax.Array) -> Any:
     steps, and a step where none finished skips the auto-reset (session 75's loop), so a timed
     call would look faster than training, where about 20 of 8,192 envs finish every step. With
     staggered clocks, timeouts end about num_envs / max_steps episodes a step (5.5 at 8,192
-    envs), and one reset pass of `reset_slots` costs the same for 1 env as for 512."""
+    envs, 11 at 16,384), and one reset pass of `reset_slots` costs the same for 1 env as for 512."""
     steps = state.info["steps"]
     start = jax.random.randint(key, steps.shape, 0, max_steps, steps.dtype)
     start = jax.device_put(start, steps.sharding)

@@ -3,7 +3,7 @@
 # abnormal penalties raised from 50 / 20 to 150. init_from loads its params (network and
 # observation must match) with a fresh Adam, this run's own linear learning-rate decay and
 # lambda starting where the curriculum ended (0.15). No curriculum here, so the actor head is
-# kept. 600 iterations, 157M env steps, 3.4 min on one H100.
+# kept. 600 iterations, 157M env steps, 87 s on one H100 (session 82; 3.4 min when shipped).
 #   python -m jaxnav.train --config configs/finetune_300.yaml
 # The control (the paper's penalties, 300 iterations) and the closing-speed cost variant:
 #   ... env.collision_penalty=50 env.abnormal_penalty=20 total_env_steps=78643200

@@ -23,8 +23,8 @@ network:
   compute_dtype: bfloat16   # encoder matmuls only; parameters, trunk and heads stay float32
 ppo:
   # The same 262,144-sample batch as the shipped model's 8,192 x 32, split over twice the envs:
-  # 1.085x the env steps/s on one H100 (an env step at 16,384 envs costs less per env), and
-  # the recipe met every target in two seeds (RESULTS.md, session 82). Pass
+  # 1.085x the env steps/s on one H100 (half the sequential env steps, each over twice the
+  # envs), and the recipe met every target in two seeds (RESULTS.md, session 82). Pass
   # `ppo.num_envs=8192 ppo.unroll_length=32` to reproduce the shipped checkpoints.
   num_envs: 16384
   unroll_length: 16

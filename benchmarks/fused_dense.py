@@ -21,7 +21,7 @@ import jax.numpy as jnp
 
 from benchmarks.common import device_name, median, print_table, write_json
 from jaxnav.agents import fused_dense
-from jaxnav.agents.networks import elu
+from jaxnav.agents.networks import _dense_cm, elu
 
 COLUMNS = ["layer", "variant", "compile_s", "fwd_us", "fwd_bwd_us", "fwd_gb_per_s", "max_err_vs_xla"]
 LAYERS = {"dsc3_pointwise": (64, 128, 18), "dsc4_pointwise": (128, 128, 3)}  # K, N, grid cells
@@ -31,7 +31,7 @@ def _layer(variant: str, interpret: bool):
     if variant == "xla":
         # XLA's lowering, as `networks.Dense` computes it without the kernel (not `Dense` itself,
         # which on one GPU is the kernel: session 81's first run timed the kernel as "xla").
-        return lambda x, kernel, bias: elu(fused_dense.affine(x, kernel, bias))
+        return lambda x, kernel, bias: elu(_dense_cm(x, kernel, bias))
     _, block, warps = variant.split(":")
     return functools.partial(fused_dense.dense_elu, block=int(block), num_warps=int(warps), interpret=interpret)
 

@@ -22,7 +22,6 @@ import functools
 
 import jax
 import jax.numpy as jnp
-from jax import lax
 from jax.experimental import pallas as pl
 
 F32 = jnp.float32
@@ -30,13 +29,6 @@ F32 = jnp.float32
 # forward fastest on an H100 (107 us a minibatch against 112-167; benchmarks/fused_dense.py).
 BLOCK = 64
 NUM_WARPS = 4
-
-
-def affine(x: jax.Array, kernel: jax.Array, bias: jax.Array) -> jax.Array:
-    """kernel^T x + bias of channel-major x [K, ...] -> [N, ...] in x's dtype: XLA's lowering of
-    `networks.Dense(channels_first=True)`, whose VJP is also the kernel's backward."""
-    y = lax.dot_general(kernel.astype(x.dtype), x, (((0,), (0,)), ((), ())))  # features first
-    return y + bias.reshape(-1, *(1,) * (y.ndim - 1)).astype(y.dtype)
 
 
 def _pow2(n: int) -> bool:
@@ -92,12 +84,12 @@ def _fwd(x, kernel, bias, block, num_warps, interpret):
 
 
 def _bwd(block, num_warps, interpret, res, g):
-    from jaxnav.agents.networks import _elu_bwd  # networks imports this module
+    from jaxnav.agents.networks import _dense_cm, _elu_bwd  # networks imports this module
 
     x, kernel, bias, y = res
-    # XLA's backward: `networks.elu`'s (the derivative from y), then the affine map's VJP as
-    # autodiff makes it (its recomputed forward is dead code, removed by XLA).
-    _, vjp = jax.vjp(affine, x, kernel, bias)
+    # XLA's backward: `networks.elu`'s (the derivative from y), then the VJP of the affine map
+    # as `networks.Dense` lowers it (its recomputed forward is dead code, removed by XLA).
+    _, vjp = jax.vjp(_dense_cm, x, kernel, bias)
     return vjp(*_elu_bwd(y, g))
 
 
@@ -115,10 +107,11 @@ def dense_elu(
 ) -> jax.Array:
     """elu(kernel^T x + bias) of channel-major x [K, M] (kernel [K, N], bias [N]) -> [N, M] in
     x's dtype, by the kernel (where `fits`; `interpret` runs it off the GPU)."""
-    k, m = x.shape
-    if not fits(k, kernel.shape[1], m, block):
-        n = kernel.shape[1]
-        raise ValueError(f"dense_elu needs powers of two K, N >= 16 and M a multiple of {block}, got {k}, {n}, {m}")
+    (k, m), n = x.shape, kernel.shape[1]
+    if not fits(k, n, m, block):
+        raise ValueError(
+            f"dense_elu needs K, N powers of two in [16, 256] and M a multiple of {block}, got {k}, {n}, {m}"
+        )
     return _dense_elu_kernel(x, kernel, bias, block, num_warps, interpret)
 
 

@@ -128,6 +128,13 @@ def _plus(y: jax.Array, bias: jax.Array, channels_first: bool = False) -> jax.Ar
     return y + bias.astype(y.dtype)
 
 
+def _dense_cm(x: jax.Array, kernel: jax.Array, bias: jax.Array) -> jax.Array:
+    """kernel^T x + bias of channel-major x [K, ...] -> [N, ...] in x's dtype: `Dense`'s XLA
+    lowering with `channels_first` (kernel first: dot_general puts the output features first),
+    whose VJP is also `fused_dense`'s backward."""
+    return _plus(lax.dot_general(kernel.astype(x.dtype), x, (((0,), (0,)), ((), ()))), bias, channels_first=True)
+
+
 def _circular_pad(x: jax.Array, p: int, axis: int) -> jax.Array:
     """x with p entries wrapped around at both ends of `axis` (the circular azimuth)."""
     if not p:
@@ -363,7 +370,7 @@ class Dense(nn.Module):
                 y = fused_dense.dense_elu(x.reshape(x.shape[0], -1), kernel, bias)
             return y.reshape(self.features, *x.shape[1:])
         if self.channels_first:
-            y = fused_dense.affine(x, kernel, bias)
+            y = _dense_cm(x, kernel, bias)
         else:
             y = _plus(lax.dot_general(x, kernel.astype(self.dtype), (((axis,), (0,)), ((), ()))), bias)
         if self.act is None:
